@@ -1,0 +1,2 @@
+"""Operators: build step."""
+classes = ()

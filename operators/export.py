@@ -1,0 +1,2 @@
+"""Operators: export step."""
+classes = ()

@@ -1,0 +1,2 @@
+"""Operators: landmarks step."""
+classes = ()

@@ -1,0 +1,2 @@
+"""Operators: model step."""
+classes = ()

@@ -1,0 +1,2 @@
+"""Operators: track step."""
+classes = ()

@@ -1,0 +1,2 @@
+"""Operators: views step."""
+classes = ()

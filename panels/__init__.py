@@ -1,0 +1,19 @@
+"""Panels and UI lists (3D View sidebar, tab "Mocap"). One module per workflow step."""
+import importlib
+
+import bpy
+
+# Each module defines ``classes`` (a tuple of bpy classes); order follows the workflow.
+_MODULE_NAMES = ("main",)
+
+
+def _classes():
+    out = []
+    for name in _MODULE_NAMES:
+        mod = importlib.import_module(f".{name}", __name__)
+        out.extend(getattr(mod, "classes", ()))
+    return tuple(out)
+
+
+classes = _classes()
+register, unregister = bpy.utils.register_classes_factory(classes)

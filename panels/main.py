@@ -1,0 +1,2 @@
+"""Panels of the Mocap sidebar tab."""
+classes = ()
