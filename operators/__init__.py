@@ -4,7 +4,7 @@ import importlib
 import bpy
 
 # Each module defines ``classes`` (a tuple of bpy classes); order follows the workflow.
-_MODULE_NAMES = ("model", "views", "landmarks", "build", "track", "export")
+_MODULE_NAMES = ("model", "views", "landmarks", "build", "refine", "track", "export")
 
 
 def _classes():

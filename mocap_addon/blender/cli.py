@@ -11,9 +11,8 @@ def _run(argv):
 
 def register():
     global _handle
-    pkg = __package__.split(".")[0]
     if hasattr(bpy.utils, "register_cli_command"):
-        _handle = bpy.utils.register_cli_command(pkg.rsplit(".", 1)[-1], _run)
+        _handle = bpy.utils.register_cli_command("markerless_mocap", _run)
 
 
 def unregister():

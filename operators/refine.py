@@ -1,0 +1,2 @@
+"""Operators: refine step."""
+classes = ()
