@@ -1,0 +1,118 @@
+"""The headless entry point: ``build-model``, ``track``, ``export``, ``synth``, ``demo``.
+
+Runs the same under all three hosts (ARCHITECTURE.md section 7)::
+
+    blender -b SCENE.blend --python mocap_addon/blender/batch.py -- build-model --capture c.json --out s.blend
+    python mocap_addon/blender/batch.py build-model --scene SCENE.blend --capture c.json --out s.blend
+    blender -c markerless_mocap build-model ...          (the installed extension)
+
+Exit codes: 0 success, 2 bad input (one line on stderr saying what and where), 1 internal failure
+(traceback). :func:`main` catches everything and returns the code itself, because
+``blender -b --python`` exits 0 on an uncaught exception. Progress goes to stderr, one line per
+stage or frame. Outputs are written to a temporary file and renamed into place.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+import traceback
+
+if __name__ == "__main__" and not __package__:  # run as a script: make ``mocap_addon`` importable
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    from mocap_addon.blender import batch as _batch  # noqa: E402
+
+    _code = _batch.main(_batch.script_argv(sys.argv))
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # under `blender -b --python` sys.exit raises SystemExit which Blender turns into its exit code
+    sys.exit(_code)
+
+from ..errors import MocapError  # noqa: E402
+
+
+class UsageError(MocapError):
+    """Bad command line (exit code 2)."""
+
+
+def script_argv(argv):
+    """Arguments meant for us: after ``--`` under Blender, else everything after the script."""
+    if "--" in argv:
+        return argv[argv.index("--") + 1:]
+    return argv[1:]
+
+
+def progress(msg: str) -> None:
+    """One progress line on stderr (flushed)."""
+    sys.stderr.write(f"[mocap {time.strftime('%H:%M:%S')}] {msg}\n")
+    sys.stderr.flush()
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse would sys.exit(2) with usage; we want one line and code 2
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="markerless_mocap", description="Markerless Mocap batch commands")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(sp, out_required=True):
+        sp.add_argument("--scene", help="a .blend to open first (bpy module; under blender -b the opened file is the scene)")
+        sp.add_argument("--out", required=out_required, help="output path")
+        sp.add_argument("--report", help="report.json path (default: beside --out)")
+
+    b = sub.add_parser("build-model", help="calibrate cameras from the body and build the subject model")
+    common(b)
+    b.add_argument("--capture", required=True, help="capture.json")
+    b.add_argument("--stage", choices=("intermediate", "final"), default="final",
+                   help="stop after the intermediate model (chapter 4) or refine on silhouettes too (default)")
+    b.add_argument("--no-bundle", action="store_true", help="skip the final bundle adjustment")
+    b.add_argument("--no-stance", action="store_true", help="skip the stance fit before the RBF warp")
+
+    t = sub.add_parser("track", help="track the arms over a take and keyframe the subject rig")
+    common(t)
+    t.add_argument("--take", required=True, help="take.json")
+    t.add_argument("--apply-to-generic", action="store_true", help="also key the user's generic rig")
+    t.add_argument("--method", choices=("anneal", "nelder-mead", "cmaes"), default=None,
+                   help="search method (default: the tracker's default)")
+    t.add_argument("--frames", help="frame range START:END overriding the take")
+
+    e = sub.add_parser("export", help="export the tracked action as BVH or FBX")
+    common(e)
+    e.add_argument("--format", choices=("bvh", "fbx"), default=None, help="default from --out's extension")
+    e.add_argument("--rig", help="armature to export (default: the subject rig)")
+
+    s = sub.add_parser("synth", help="generate a synthetic capture/take pair with known truth")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("rest", nargs=argparse.REMAINDER, help="options passed to the generator (--preset, --seed, ...)")
+
+    d = sub.add_parser("demo", help="the whole pipeline on the embedded sample, scored against its truth")
+    d.add_argument("--out", default="out", help="output folder (default out/)")
+    d.add_argument("--quick", action="store_true", help="tiny sizes (for tests)")
+    return p
+
+
+def main(argv=None) -> int:
+    """Run one command; returns the exit code (never raises)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser().parse_args(argv)
+        from . import pipeline
+
+        return int(pipeline.run_command(args, progress) or 0)
+    except MocapError as err:
+        sys.stderr.write(f"error: {err}\n")
+        sys.stderr.flush()
+        return 2
+    except SystemExit as err:  # e.g. --help
+        return int(err.code or 0) if isinstance(err.code, int) else 0
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 1
+    except BaseException:  # noqa: BLE001 - main must never let an exception escape
+        traceback.print_exc()
+        sys.stderr.write("internal error (exit code 1): please report this with the traceback above\n")
+        sys.stderr.flush()
+        return 1

@@ -1,0 +1,134 @@
+"""The batch commands, composed from the bridge functions the operators use too.
+
+Every command returns an exit code and writes a report (``--report`` or ``report.json`` beside
+``--out``). Bad input raises :class:`~mocap_addon.errors.MocapError` (exit code 2 in ``batch.main``).
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import bpy
+
+from ..errors import MocapError
+from .output import save_blend_atomic, write_json_atomic
+
+
+# ---------------------------------------------------------------------------- helpers
+def open_scene(path):
+    """Open ``path`` (a .blend) when given (the bpy module); under ``blender -b`` it is already open."""
+    if not path:
+        return
+    if not os.path.isfile(path):
+        raise MocapError(f"--scene: file not found: {path}")
+    bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
+
+
+def report_path(args, default_name="report.json"):
+    if getattr(args, "report", None):
+        return os.path.abspath(args.report)
+    out = os.path.abspath(args.out)
+    folder = out if os.path.isdir(out) or not os.path.splitext(out)[1] else os.path.dirname(out)
+    return os.path.join(folder, default_name)
+
+
+def check_out_path(path, exts):
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in exts:
+        raise MocapError(f"--out {path}: expected a {' or '.join(exts)} file")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        os.makedirs(folder, exist_ok=True)
+
+
+class Timer:
+    def __init__(self):
+        self.t0 = time.perf_counter()
+        self.stages = {}
+
+    def stage(self, name):
+        now = time.perf_counter()
+        self.stages[name] = round(now - self.t0, 3)
+        self.t0 = now
+
+
+# ---------------------------------------------------------------------------- commands
+def run_command(args, progress):
+    cmd = args.command
+    if cmd == "build-model":
+        return cmd_build_model(args, progress)
+    if cmd == "track":
+        return cmd_track(args, progress)
+    if cmd == "export":
+        return cmd_export(args, progress)
+    if cmd == "synth":
+        return cmd_synth(args, progress)
+    if cmd == "demo":
+        from . import demo
+        return demo.run(args, progress)
+    raise MocapError(f"unknown command {cmd!r}")
+
+
+def cmd_build_model(args, progress):
+    from ..jobs import load_capture
+    from . import build_model
+
+    check_out_path(args.out, (".blend",))
+    capture = load_capture(args.capture)  # validates before any work
+    open_scene(args.scene)
+    report = {"command": "build-model", "capture": os.path.abspath(args.capture), "stage": args.stage}
+    result = build_model.build_model_in_scene(
+        bpy.context.scene, capture, stage=args.stage, bundle=not args.no_bundle, stance=not args.no_stance,
+        progress=progress, output_dir=os.path.dirname(os.path.abspath(args.out)))
+    report.update(result.get("report", {}) if isinstance(result, dict) else {})
+    progress(f"saving {args.out}")
+    save_blend_atomic(args.out)
+    write_json_atomic(report_path(args), report)
+    progress(f"wrote {args.out} and {report_path(args)}")
+    return 0
+
+
+def cmd_track(args, progress):
+    from ..jobs import load_take
+    from . import track_io
+
+    check_out_path(args.out, (".blend",))
+    take = load_take(args.take)
+    open_scene(args.scene)
+    frames = None
+    if args.frames:
+        try:
+            a, b = (int(x) for x in args.frames.split(":"))
+        except ValueError:
+            raise MocapError(f"--frames {args.frames!r}: expected START:END, e.g. 1:120") from None
+        frames = (a, b)
+    rep = track_io.track_in_scene(bpy.context.scene, take, method=args.method, frame_range=frames,
+                                  apply_to_generic=args.apply_to_generic, progress=progress)
+    report = {"command": "track", "take": os.path.abspath(args.take)}
+    report.update(rep if isinstance(rep, dict) else {})
+    progress(f"saving {args.out}")
+    save_blend_atomic(args.out)
+    write_json_atomic(report_path(args), report)
+    return 0
+
+
+def cmd_export(args, progress):
+    from .export import export_action
+
+    open_scene(args.scene)
+    fmt = args.format or os.path.splitext(args.out)[1].lower().lstrip(".")
+    if fmt not in ("bvh", "fbx"):
+        raise MocapError(f"--out {args.out}: cannot tell the format; use .bvh or .fbx or --format")
+    info = export_action(bpy.context.scene, args.out, fmt, rig_name=args.rig)
+    write_json_atomic(report_path(args), {"command": "export", **info})
+    progress(f"wrote {args.out}")
+    return 0
+
+
+def cmd_synth(args, progress):
+    from . import synth
+
+    rest = list(args.rest or [])
+    if rest and rest[0] == "--":
+        rest = rest[1:]
+    return int(synth.cli_main(["--out", args.out] + rest) or 0)
