@@ -1,0 +1,264 @@
+"""Frame-to-frame arm tracking by analysis-by-synthesis (thesis chapter 7).
+
+For every frame the textured puppet is re-posed and rendered by a :class:`~mocap_addon.criterion.
+PartRenderer` and the pose that minimises the criterion (7.6) is searched with
+:func:`mocap_addon.anneal.minimize`, hierarchically (7.3): first the upper arms (3 DOF each), then
+the forearms (elbow flexion + forearm twist), and among siblings (left / right, same level) the
+least occluded part first (7.6, occlusion ratio 7.8).  Each frame starts from the previous frame's
+pose, optionally advanced by a constant-velocity prediction.
+
+The torso is assumed static (the thesis fixes the shoulders, 7.8): the criterion over the torso
+part is measured every frame and a warning is raised when it rises well above its first-frame value
+(the subject moved, so the puppet's torso no longer matches the images).
+
+:func:`track` is a generator: it yields a :class:`Progress` per frame and returns a
+:class:`TrackResult`; the modal operator, the batch CLI and the tests all drive the same generator.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from .anneal import AnnealOptions, minimize
+from .criterion import LOW_CONFIDENCE_V
+from .errors import MocapError
+from .joints import STAGES, ArmDofs, JointConfig
+from .rig import PARTS
+
+
+@dataclass
+class TrackOptions:
+    """Tracker settings (parsable from a take file, see :meth:`from_dict`).
+
+    Attributes
+    ----------
+    arms : tuple of "l" / "r", the arms to track.
+    search : AnnealOptions for each part search (``max_evals`` per part and frame).
+    dofs : JointConfig (limits, steps, fixed DOFs).
+    predict : bool, start each frame from a constant-velocity prediction instead of the last pose.
+    score_children : bool, the upper-arm search also scores the forearm and hand riding along
+        (they carry the upper arm's twist); the thesis scores the searched part only.
+    hand_in_forearm : bool, the forearm search scores the hand too (it shows the forearm twist).
+    step_scale : float, multiplies the initial simplex steps (``dofs.steps``).
+    torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
+        first-frame value (and ``torso_warn_min`` more intensity units).
+    """
+
+    arms: tuple = ("l", "r")
+    search: AnnealOptions = field(default_factory=lambda: AnnealOptions(max_evals=160))
+    dofs: JointConfig = field(default_factory=JointConfig)
+    predict: bool = True
+    score_children: bool = False
+    hand_in_forearm: bool = True
+    step_scale: float = 1.0
+    torso_check: bool = True
+    torso_warn_factor: float = 1.5
+    torso_warn_min: float = 5.0
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "TrackOptions":
+        d = dict(d or {})
+        known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "step_scale",
+                 "torso_check", "torso_warn_factor", "torso_warn_min"}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
+        arms = tuple(d.pop("arms", ("l", "r")))
+        for a in arms:
+            if a not in ("l", "r"):
+                raise MocapError(f"tracking.arms: {a!r} is not 'l' or 'r'")
+        search = AnnealOptions.from_dict(d.pop("search", {"max_evals": 160}))
+        dofs = JointConfig.from_dict(d.pop("dofs", None))
+        return cls(arms=arms, search=search, dofs=dofs, **d)
+
+
+@dataclass
+class FrameResult:
+    """Tracking outcome of one frame.
+
+    Attributes
+    ----------
+    frame : int, scene frame number.
+    pose : (B, 3, 3) float64 local rotations.
+    params : dict side -> (5,) radians (:data:`mocap_addon.joints.DOF_NAMES`).
+    criterion : dict part -> float, E (7.6 + occlusion penalty) at the found pose.
+    error : dict part -> float, pooled mean absolute error (0..255) at the found pose.
+    visibility : dict part -> float, occlusion ratio V (7.8) at the found pose.
+    low_confidence : dict part -> bool, ``V < LOW_CONFIDENCE_V``.
+    torso_criterion : float or None.
+    n_evals, n_calls : criterion evaluations / renderer passes this frame.
+    seconds : wall time of the frame.
+    warnings : list of str.
+    """
+
+    frame: int
+    pose: np.ndarray
+    params: dict
+    criterion: dict
+    error: dict
+    visibility: dict
+    low_confidence: dict
+    torso_criterion: float | None
+    n_evals: int
+    n_calls: int
+    seconds: float
+    warnings: list = field(default_factory=list)
+
+
+@dataclass
+class Progress:
+    """What :func:`track` yields after each frame: ``index`` of ``total`` frames, the frame's result
+    and a one-line status."""
+
+    index: int
+    total: int
+    result: FrameResult
+    message: str
+
+
+@dataclass
+class TrackResult:
+    frames: list
+    warnings: list
+    cancelled: bool = False
+
+
+def _part_id(name):
+    return PARTS.index(name)
+
+
+class _Objective:
+    """Batched criterion of a parameter subset: (K, d) -> (K,), remembering the best EvalResult row."""
+
+    def __init__(self, renderer, arm, pose, params, idx):
+        self.r, self.arm, self.pose, self.params, self.idx = renderer, arm, pose, params, list(idx)
+        self.best = (np.inf, None, None)
+
+    def full(self, X):
+        P = np.repeat(self.params[None], len(X), axis=0)
+        P[:, self.idx] = X
+        return P
+
+    def __call__(self, X):
+        P = self.arm.clip(self.full(X))
+        res = self.r.evaluate(self.arm.apply(self.pose, P))
+        i = int(np.argmin(res.E))
+        if res.E[i] < self.best[0]:
+            self.best = (float(res.E[i]), float(res.error[i]), float(res.occlusion_ratio[i]))
+        return res.E
+
+
+def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions | None = None,
+          n_frames: int | None = None) -> Iterator[Progress]:
+    """Track the arms over a frame sequence.
+
+    Parameters
+    ----------
+    renderer : PartRenderer with textures set, built for ``rig`` and the tracking cameras.
+    rig : Rig (the subject).
+    frames : iterable of ``(frame_number, images)``, images: view name -> (H, W, 3) uint8 RGB.
+    initial_pose : (B, 3, 3) pose at the first frame (pre-positioned, never the truth).
+    options : TrackOptions.
+    n_frames : total count for progress messages (optional).
+
+    Yields
+    ------
+    Progress after every frame.
+
+    Returns
+    -------
+    TrackResult (the generator's return value, ``StopIteration.value``).
+    """
+    opt = options or TrackOptions()
+    arms = {s: ArmDofs(rig, s, opt.dofs) for s in opt.arms}
+    pose = np.array(initial_pose, dtype=np.float64, copy=True)
+    params = {s: a.clip(a.params_from_pose(pose)) for s, a in arms.items()}
+    prev = None
+    torso0 = None
+    out, warnings = [], []
+    torso_bones = [rig.bone_index(b) for b in rig.roles.get("root", [])] or [0]
+    for index, (frame, images) in enumerate(frames):
+        t0 = time.perf_counter()
+        renderer.set_frame(images)
+        # constant-velocity prediction in parameter space
+        start = {s: params[s].copy() for s in arms}
+        if opt.predict and prev is not None:
+            start = {s: arms[s].clip(2 * params[s] - prev[s]) for s in arms}
+        prev = {s: params[s].copy() for s in arms}
+        cur = {s: start[s].copy() for s in arms}
+        for s, a in arms.items():
+            pose = a.apply(pose, cur[s])[0]
+        crit, err, vis = {}, {}, {}
+        n_evals = n_calls = 0
+        fw = []
+        for level, (stage, idx) in enumerate(STAGES):
+            # siblings of this level, least occluded first (7.6)
+            sides = list(arms)
+            part_ids = [_part_id(f"{stage}_{s}") for s in sides]
+            if len(sides) > 1:
+                V = np.asarray(renderer.occlusion_ratios(pose, part_ids))
+                sides = [sides[i] for i in np.argsort(-V, kind="stable")]
+            for s in sides:
+                a = arms[s]
+                free = opt.dofs.free(idx)
+                part = f"{stage}_{s}"
+                bones = a.upper if stage == "upper_arm" else a.fore
+                masks = [_part_id(part)]
+                if stage == "upper_arm" and opt.score_children:
+                    masks += [_part_id(f"forearm_{s}"), _part_id(f"hand_{s}")]
+                if stage == "forearm" and opt.hand_in_forearm:
+                    masks += [_part_id(f"hand_{s}")]
+                renderer.begin_part(bones, pose, mask_parts=masks)
+                obj = _Objective(renderer, a, pose, cur[s], free)
+                if free:
+                    so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
+                                          + (s == "r")})
+                    res = minimize(obj, cur[s][list(free)], a.step[list(free)] * opt.step_scale,
+                                   a.lower[list(free)], a.upper_bounds[list(free)], so)
+                    cur[s][list(free)] = res.x
+                    n_evals += res.n_evals
+                    n_calls += res.n_calls
+                else:
+                    obj(cur[s][None, list(free)])
+                renderer.end_part()
+                pose = a.apply(pose, cur[s])[0]
+                crit[part], err[part], vis[part] = obj.best
+                if vis[part] < LOW_CONFIDENCE_V:
+                    fw.append(f"frame {frame}: {part} mostly hidden (V={vis[part]:.2f}); low confidence")
+        params = cur
+        torso = None
+        if opt.torso_check:
+            renderer.begin_part(torso_bones, pose, mask_parts=[_part_id("torso")])
+            r = renderer.evaluate(pose[None])
+            renderer.end_part()
+            torso = float(r.error[0]) if np.isfinite(r.error[0]) else None
+            if torso is not None:
+                if torso0 is None:
+                    torso0 = torso
+                elif torso > opt.torso_warn_factor * torso0 and torso > torso0 + opt.torso_warn_min:
+                    fw.append(f"frame {frame}: the criterion over the torso rose from {torso0:.1f} to "
+                              f"{torso:.1f}; the tracker assumes a static torso (did the subject move?)")
+        fr = FrameResult(frame=int(frame), pose=pose.copy(), params={s: v.copy() for s, v in params.items()},
+                         criterion=crit, error=err, visibility=vis,
+                         low_confidence={p: v < LOW_CONFIDENCE_V for p, v in vis.items()},
+                         torso_criterion=torso, n_evals=n_evals, n_calls=n_calls,
+                         seconds=time.perf_counter() - t0, warnings=fw)
+        out.append(fr)
+        warnings.extend(fw)
+        total = n_frames or 0
+        msg = (f"frame {frame}: " + ", ".join(f"{p} E={crit[p]:.1f}" for p in crit)
+               + f" ({n_evals} evals, {fr.seconds:.2f} s)")
+        yield Progress(index=index, total=total, result=fr, message=msg)
+    return TrackResult(frames=out, warnings=warnings)
+
+
+def run(gen):
+    """Drive a :func:`track` generator to the end; returns its :class:`TrackResult`."""
+    try:
+        while True:
+            next(gen)
+    except StopIteration as stop:
+        return stop.value

@@ -1,0 +1,101 @@
+"""The chapter-7 tracking loop on a mock renderer (criterion = vertex reprojection distance)."""
+import numpy as np
+import pytest
+
+from mocap_addon.anneal import AnnealOptions
+from mocap_addon.errors import MocapError
+from mocap_addon.joints import ArmDofs
+from mocap_addon.rig import PARTS
+from mocap_addon.skeleton import axis_angle, identity_pose
+from mocap_addon.tracker import TrackOptions, run, track
+
+from _tracker_mock import MockRenderer, frame_images, two_cameras
+
+N = 8
+
+
+def truth_motion(rig, n=N):
+    """Smooth motion of both arms: params over time (n, side, 5) and poses."""
+    arms = {s: ArmDofs(rig, s) for s in "lr"}
+    t = np.linspace(0, 1, n)
+    P = {}
+    for k, s in enumerate("lr"):
+        P[s] = np.stack([np.radians(-10 + 25 * t), np.radians(5 + 10 * t * (1 - 2 * k)), np.radians(-20 + 30 * t),
+                         np.radians(40 + 50 * t), np.radians(-30 + 60 * t)], axis=1)
+    poses = {}
+    for i in range(n):
+        pose = identity_pose(rig)
+        for s in "lr":
+            pose = arms[s].apply(pose, P[s][i])[0]
+        poses[i] = pose
+    return arms, P, poses
+
+
+@pytest.fixture(scope="module")
+def setup(sample_rig):
+    cams = two_cameras(sample_rig)
+    arms, P, poses = truth_motion(sample_rig)
+    start = identity_pose(sample_rig)     # pre-positioned guess: off by several degrees, never the truth
+    for s in "lr":
+        start = arms[s].apply(start, P[s][0] + np.radians([6, -5, 8, -7, 10]))[0]
+    return cams, arms, P, poses, start
+
+
+@pytest.mark.parametrize("method", ["sa", "nm", "cmaes"])
+def test_tracks_both_arms(setup, sample_rig, method):
+    cams, arms, P, poses, start = setup
+    r = MockRenderer(sample_rig, cams, poses)
+    opt = TrackOptions(search=AnnealOptions(method=method, max_evals=250, seed=3))
+    gen = track(r, sample_rig, frame_images(cams, N), start, opt, n_frames=N)
+    progress = []
+    try:
+        while True:
+            progress.append(next(gen))
+    except StopIteration as stop:
+        res = stop.value
+    assert len(progress) == N and len(res.frames) == N
+    assert [p.result.frame for p in progress] == list(range(1, N + 1))
+    for fr in res.frames[2:]:
+        for s in "lr":
+            err = np.degrees(np.abs(fr.params[s] - P[s][fr.frame - 1]))
+            assert err[3] < 1.5, (method, fr.frame, s, err)      # elbow
+            assert err[:2].max() < 2.0, (method, fr.frame, s, err)
+            assert err[4] < 5.0, (method, fr.frame, s, err)      # forearm twist
+        assert set(fr.criterion) == {"upper_arm_l", "upper_arm_r", "forearm_l", "forearm_r"}
+        assert fr.n_evals > 0 and fr.n_evals <= 4 * 250 + 10
+    assert r.n_evals >= sum(f.n_evals for f in res.frames)
+
+
+def test_hierarchy_and_least_occluded_first(setup, sample_rig):
+    cams, arms, P, poses, start = setup
+    occ = {f: {PARTS.index("upper_arm_l"): 0.4, PARTS.index("forearm_l"): 0.9,
+               PARTS.index("forearm_r"): 0.5} for f in range(N)}
+    r = MockRenderer(sample_rig, cams, poses, occlusion=occ)
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=40), torso_check=False)
+    run(track(r, sample_rig, frame_images(cams, 1), start, opt))
+    begins = [e[1] for e in r.log if e[0] == "begin"]
+    a_l, a_r = arms["l"], arms["r"]
+    # upper arms first (right is less occluded here), then forearms (left less occluded)
+    assert begins == [tuple(a_r.upper), tuple(a_l.upper), tuple(a_l.fore), tuple(a_r.fore)]
+
+
+def test_static_torso_warning(setup, sample_rig):
+    cams, arms, P, poses, start = setup
+    moved = dict(poses)
+    for f in range(4, N):                 # the subject turns the whole body from frame 5 on
+        p = poses[f].copy()
+        p[0] = axis_angle([0, 1, 0], np.radians(12)) @ p[0]
+        moved[f] = p
+    r = MockRenderer(sample_rig, cams, moved)
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=30), torso_warn_min=1.0)
+    res = run(track(r, sample_rig, frame_images(cams, N), start, opt))
+    warned = {int(w.split(":")[0].split()[1]) for w in res.warnings if "torso" in w}
+    assert warned and min(warned) == 5
+
+
+def test_options_from_dict():
+    o = TrackOptions.from_dict({"arms": ["l"], "search": {"method": "cmaes", "max_evals": 99},
+                                "dofs": {"fixed": ["forearm_twist"]}, "predict": False})
+    assert o.arms == ("l",) and o.search.method == "cmaes" and o.search.max_evals == 99 and not o.predict
+    with pytest.raises(MocapError, match="speed"):
+        TrackOptions.from_dict({"speed": 1})
