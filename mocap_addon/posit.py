@@ -156,13 +156,12 @@ def posit(obj, img, K, view="", names=None, check=True, max_iter=100, tol=1e-8):
 
 # ---------------------------------------------------------------------------- reprojection / GN polish
 def reprojection_residuals(obj, img, mask, K, R, t):
-    """Pixel residuals ``proj - img`` (V, N, 2), zero where ``mask`` is False."""
+    """Pixel residuals ``proj - img`` (V, N, 2), zero where ``mask`` is False (``img`` finite)."""
     Xc = np.einsum("vij,vnj->vni", R, obj) + t[:, None]
     z = Xc[..., 2]
     zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
     uv = Xc[..., :2] / zs[..., None] * np.stack([K[:, 0, 0], K[:, 1, 1]], 1)[:, None] + K[:, :2, 2][:, None]
-    r = (uv - np.nan_to_num(img)) * np.asarray(mask)[..., None]
-    return r
+    return (uv - img) * np.asarray(mask)[..., None]
 
 
 def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None, prior_sigma_log=None):
@@ -182,7 +181,7 @@ def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None
     R, t, K : refined copies; info dict with ``rms`` (V,) px and ``focal_rel_std`` (V,) the
     relative standard deviation of the focal length implied by the Jacobian (NaN if fixed).
     """
-    obj, img = np.asarray(obj, float), np.asarray(img, float)
+    obj, img = np.asarray(obj, float), np.nan_to_num(np.asarray(img, float))
     m = np.asarray(mask, bool)
     V = len(obj)
     R, t, K = R.copy(), t.copy(), K.copy()
@@ -208,7 +207,7 @@ def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None
         z = np.where(np.abs(Xc[..., 2]) < 1e-9, 1e-9, Xc[..., 2])
         f = K[:, 0, 0][:, None]
         x, y = Xc[..., 0] / z, Xc[..., 1] / z
-        r = (np.stack([x, y], -1) * f[..., None] + K[:, :2, 2][:, None] - np.nan_to_num(img)) * wm
+        r = (np.stack([x, y], -1) * f[..., None] + K[:, :2, 2][:, None] - img) * wm
         # d(u,v)/dXc  (V, N, 2, 3)
         dP = np.zeros(Xc.shape[:2] + (2, 3))
         dP[..., 0, 0] = f / z

@@ -1,0 +1,149 @@
+"""Bundle adjustment (beyond the thesis): joint least squares over poses, focal lengths and points.
+
+``scipy.optimize.least_squares`` (trust-region reflective) on the pixel residuals with an analytic,
+sparse Jacobian (``jac`` returns a ``scipy.sparse`` matrix; its pattern is ``jac_sparsity``).
+Parameters per camera: a rotation increment ``w`` (axis-angle, ``R = exp(w) R0``), the translation
+``t`` and, for views whose focal length is unknown, ``f`` (fx = fy); then every 3D point.
+
+Gauge: the 7-DOF similarity of the world is left free (the solver's trust region keeps the step
+bounded in the null space); callers fix it afterwards (metric scale + alignment, as
+:func:`.calibrate.calibrate` does), and accuracy is always measured after a similarity fit.
+An optional log-normal focal prior (e.g. from EXIF ``focal_mm``) adds one residual per view.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
+
+from .posit import so3_exp
+
+__all__ = ["bundle_adjust"]
+
+
+def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prior_f=None, prior_sigma_log=0.05,
+                  loss="linear", f_scale=2.0, max_nfev=50, xtol=1e-10, ftol=1e-10):
+    """Refine cameras and points on the reprojection error.
+
+    Parameters
+    ----------
+    R : (V, 3, 3), t : (V, 3), K : (V, 3, 3) starting cameras (OpenCV convention).
+    P : (N, 3) starting points (metres).
+    pix : (V, N, 2) ideal pixels; mask : (V, N) bool observations.
+    free_focal : (V,) bool, views whose focal length is refined (default none).
+    fix_cameras : (V,) bool, cameras kept fixed (default none).
+    prior_f : (V,) focal prior in px (NaN = none), with ``prior_sigma_log`` (relative width).
+    loss, f_scale : robust loss of ``least_squares`` (default plain least squares).
+
+    Returns
+    -------
+    R, t, K, P : refined copies; info : dict (``success``, ``message``, ``nfev``, ``cost``,
+    ``rms_px``).
+    """
+    R0, t0, K0, P0 = np.asarray(R, float), np.asarray(t, float), np.asarray(K, float), np.asarray(P, float)
+    m = np.asarray(mask, bool)
+    V, N = m.shape
+    ff = np.zeros(V, bool) if free_focal is None else np.asarray(free_focal, bool)
+    fc = np.zeros(V, bool) if fix_cameras is None else np.asarray(fix_cameras, bool)
+    ff = ff & ~fc
+    vi, ni = np.nonzero(m)                        # observations (view, point)
+    M = len(vi)
+    obs = pix[vi, ni]
+    pri = np.zeros(V, bool) if prior_f is None else (np.isfinite(prior_f) & ff)
+    prior_f = np.where(pri, prior_f if prior_f is not None else 1.0, 1.0)
+
+    # parameter layout
+    cam_par = np.where(fc, 0, 6 + ff.astype(int))
+    cam_off = np.concatenate([[0], np.cumsum(cam_par)])
+    n_cam = int(cam_off[-1])
+    n_par = n_cam + 3 * N
+
+    def unpack(x):
+        Rn, tn, Kn = R0.copy(), t0.copy(), K0.copy()
+        for j in np.flatnonzero(~fc):
+            o = cam_off[j]
+            Rn[j] = so3_exp(x[o:o + 3]) @ R0[j]
+            tn[j] = t0[j] + x[o + 3:o + 6]
+            if ff[j]:
+                Kn[j, 0, 0] = Kn[j, 1, 1] = K0[j, 0, 0] + x[o + 6]
+        Pn = P0 + x[n_cam:].reshape(N, 3)
+        return Rn, tn, Kn, Pn
+
+    def project(x):
+        Rn, tn, Kn, Pn = unpack(x)
+        Xw = np.einsum("mij,mj->mi", Rn[vi], Pn[ni])
+        Xc = Xw + tn[vi]
+        z = Xc[:, 2]
+        f = Kn[vi, 0, 0]
+        xy = Xc[:, :2] / z[:, None]
+        return Rn, Kn, Xw, Xc, z, f, xy
+
+    def fun(x):
+        Rn, Kn, _, _, _, f, xy = project(x)
+        r = (xy * f[:, None] + Kn[vi, :2, 2] - obs).ravel()
+        if pri.any():
+            rp = np.log(Kn[pri, 0, 0] / prior_f[pri]) / prior_sigma_log
+            r = np.concatenate([r, rp])
+        return r
+
+    # sparsity pattern: rows (2M [+ priors]) x columns
+    rows, cols = [], []
+    for k in range(2):
+        rr = 2 * np.arange(M) + k
+        for c in range(7):
+            has = (~fc[vi]) & ((c < 6) | ff[vi])
+            rows.append(rr[has])
+            cols.append(cam_off[vi[has]] + c)
+        for c in range(3):
+            rows.append(rr)
+            cols.append(n_cam + 3 * ni + c)
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    n_res = 2 * M + int(pri.sum())
+    prior_rows = 2 * M + np.arange(int(pri.sum()))
+    prior_cols = cam_off[np.flatnonzero(pri)] + 6
+    rows_all = np.concatenate([rows, prior_rows])
+    cols_all = np.concatenate([cols, prior_cols])
+    order = np.lexsort((cols_all, rows_all))
+    rows_all, cols_all = rows_all[order], cols_all[order]
+    sparsity = csr_matrix((np.ones(len(rows_all)), (rows_all, cols_all)), shape=(n_res, n_par))
+
+    def jac(x):
+        Rn, Kn, Xw, Xc, z, f, xy = project(x)
+        dP = np.zeros((M, 2, 3))
+        dP[:, 0, 0] = f / z
+        dP[:, 0, 2] = -f * xy[:, 0] / z
+        dP[:, 1, 1] = f / z
+        dP[:, 1, 2] = -f * xy[:, 1] / z
+        Sx = np.zeros((M, 3, 3))
+        Sx[:, 0, 1], Sx[:, 0, 2], Sx[:, 1, 2] = Xw[:, 2], -Xw[:, 1], Xw[:, 0]
+        Sx[:, 1, 0], Sx[:, 2, 0], Sx[:, 2, 1] = -Xw[:, 2], Xw[:, 1], -Xw[:, 0]
+        Jw = dP @ Sx                                   # (M, 2, 3)
+        Jp = dP @ Rn[vi]                               # (M, 2, 3) w.r.t. the point
+        vals = {}
+        blocks = []
+        for k in range(2):
+            for c in range(7):
+                has = (~fc[vi]) & ((c < 6) | ff[vi])
+                if c < 3:
+                    blocks.append(Jw[has, k, c])
+                elif c < 6:
+                    blocks.append(dP[has, k, c - 3])
+                else:
+                    blocks.append(xy[has, k])
+            for c in range(3):
+                blocks.append(Jp[:, k, c])
+        data = np.concatenate(blocks)
+        if pri.any():
+            data = np.concatenate([data, 1.0 / (Kn[pri, 0, 0] * prior_sigma_log)])
+        del vals
+        return csr_matrix((data[order], (rows_all, cols_all)), shape=(n_res, n_par))
+
+    x0 = np.zeros(n_par)
+    sol = least_squares(fun, x0, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", loss=loss,
+                        f_scale=f_scale, max_nfev=max_nfev, xtol=xtol, ftol=ftol)
+    Rn, tn, Kn, Pn = unpack(sol.x)
+    r = fun(sol.x)[:2 * M].reshape(M, 2)
+    info = {"success": bool(sol.success), "message": str(sol.message), "nfev": int(sol.nfev),
+            "cost": float(sol.cost), "rms_px": float(np.sqrt((r ** 2).sum(1).mean())),
+            "mean_px": float(np.linalg.norm(r, axis=1).mean()), "sparsity": sparsity}
+    return Rn, tn, Kn, Pn, info

@@ -1,0 +1,468 @@
+"""Calibration from the body itself: the alternating POSIT / triangulation loop (thesis 4.3).
+
+Three setups (thesis 4.5.1):
+
+1. ``cameras given`` — every view carries a fixed camera: one triangulation.
+2. ``initial poses`` — views carry initial cameras: triangulate first, then alternate.
+3. ``nothing given`` — the generic model's landmarks (scaled to the subject's height) are the
+   first 3D points: POSIT first, then alternate.
+
+The loop stops when the relative change of the mean reprojection error stays below ``tol`` for
+``patience`` consecutive iterations, or at ``max_iter``; it always returns the BEST iterate (the
+plain alternation can drift after its first iterations; ``history`` records every iteration so
+that the drift can be seen). Beyond the thesis: rays weighted to pixels in the triangulation,
+a Gauss-Newton polish after POSIT, focal lengths refined inside the loop for views without one,
+and an optional final bundle adjustment (:mod:`.bundle`), reported separately.
+
+Gauge: in setup 3 the reconstruction is brought to metric scale (``subject_height_m``, else the
+generic model's height) and rigidly aligned with the generic model's landmarks (Z up, standing
+where the generic model stands). In setups 1 and 2 the given cameras define the world.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .camera import Camera, make_K
+from .errors import MocapError, MocapWarning
+from .posit import check_configuration, estimate_focal, posit_batch, refine_pose, reprojection_residuals
+from .triangulate import triangulate_rays
+
+__all__ = ["View", "CalibrationResult", "calibrate", "landmark_height", "similarity_fit", "MIN_LANDMARKS"]
+
+MIN_LANDMARKS = 6
+FOOT_LANDMARKS = ("heel_l", "heel_r", "toe_l", "toe_r", "ankle_l", "ankle_r")
+
+
+@dataclass
+class View:
+    """One photo's input to the calibration.
+
+    Attributes
+    ----------
+    name : str view name.
+    landmarks : dict name -> (2,) pixel (OpenCV centres, already undistorted), or a pair
+        ``(names list, (n, 2) array)``.
+    size : (w, h) image size in pixels.
+    focal_px : float or None (None = estimate it).
+    principal_point : (cx, cy) or None (image centre).
+    focal_mm, sensor_width_mm : optional focal prior for an estimated focal length.
+    camera : Camera or None — initial (setup 2) or fixed (setup 1, with ``fixed=True``) camera.
+    fixed : bool.
+    """
+
+    name: str
+    landmarks: object
+    size: tuple
+    focal_px: float | None = None
+    principal_point: tuple | None = None
+    focal_mm: float | None = None
+    sensor_width_mm: float | None = None
+    camera: Camera | None = None
+    fixed: bool = False
+
+    def names_pixels(self):
+        if isinstance(self.landmarks, dict):
+            names = list(self.landmarks)
+            px = np.array([np.asarray(self.landmarks[n], float).reshape(2) for n in names]).reshape(-1, 2)
+        else:
+            names, px = self.landmarks
+            names, px = list(names), np.asarray(px, float).reshape(-1, 2)
+        return names, px
+
+
+@dataclass
+class CalibrationResult:
+    """Output of :func:`calibrate`.
+
+    Attributes
+    ----------
+    cameras : dict view -> Camera (solved or given).
+    points : dict landmark -> (3,) float64 reconstructed world position (metres).
+    view_errors : dict view -> mean reprojection error (px); view_max : dict view -> max (px).
+    landmark_errors : dict landmark -> mean reprojection error over its views (px).
+    residuals : dict view -> dict landmark -> px.
+    mean_error, std_error : float px over all observations.
+    history : list of dicts per iteration (``iter``, ``mean_px``, ``rot_change_deg``, ``pos_change_m``).
+    best_iter : int; converged : bool; stop_reason : str; setup : int (1, 2, 3).
+    given : dict of flags (``cameras_fixed``, ``cameras_initial``, ``focal_given`` per view,
+        ``subject_height``), for the report.
+    focal_estimated : dict view -> {focal_px, rel_std, poorly_determined}.
+    loop : dict — the loop's own result (``mean_error``, cameras/points) when bundle adjustment ran.
+    warnings : list[str]; timings : dict stage -> seconds.
+    """
+
+    cameras: dict
+    points: dict
+    view_errors: dict
+    view_max: dict
+    landmark_errors: dict
+    residuals: dict
+    mean_error: float
+    std_error: float
+    history: list
+    best_iter: int
+    converged: bool
+    stop_reason: str
+    setup: int
+    given: dict
+    focal_estimated: dict = field(default_factory=dict)
+    loop: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+    scale: float = 1.0
+
+    def to_report(self) -> dict:
+        """Plain-JSON summary for report.json."""
+        return {"setup": self.setup, "given": self.given, "mean_error_px": self.mean_error,
+                "std_error_px": self.std_error, "view_errors_px": self.view_errors,
+                "view_max_px": self.view_max, "landmark_errors_px": self.landmark_errors,
+                "residuals_px": self.residuals, "iterations": len(self.history), "best_iter": self.best_iter,
+                "converged": self.converged, "stop_reason": self.stop_reason, "history": self.history,
+                "focal_estimated": self.focal_estimated, "loop": {k: v for k, v in self.loop.items()
+                                                                  if k in ("mean_error_px", "iterations")},
+                "cameras": {k: c.to_dict() for k, c in self.cameras.items()},
+                "warnings": list(self.warnings), "timings_s": self.timings}
+
+
+# ---------------------------------------------------------------------------- geometry helpers
+def similarity_fit(X, Y, scale=True):
+    """Umeyama: ``s, R, T`` minimising ``|s R X + T - Y|^2`` for (N, 3) point sets."""
+    X, Y = np.asarray(X, float), np.asarray(Y, float)
+    mx, my = X.mean(0), Y.mean(0)
+    A, B = X - mx, Y - my
+    U, S, Vt = np.linalg.svd(B.T @ A / len(X))
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
+    R = U @ D @ Vt
+    s = float(np.trace(np.diag(S) @ D) / (A ** 2).sum(1).mean()) if scale else 1.0
+    return s, R, my - s * R @ mx
+
+
+def landmark_height(points: dict):
+    """Standing height proxy (m): ``head_top`` to the mean of the foot landmarks, or None."""
+    if "head_top" not in points:
+        return None
+    feet = [points[n] for n in FOOT_LANDMARKS if n in points and np.all(np.isfinite(points[n]))]
+    if not feet:
+        return None
+    return float(np.linalg.norm(np.asarray(points["head_top"]) - np.mean(feet, 0)))
+
+
+def _transform_cameras(R, t, s, Rs, Ts):
+    """Apply the world similarity ``X' = s Rs X + Ts`` to cameras (V,3,3), (V,3)."""
+    C = -np.einsum("vji,vj->vi", R, t)
+    C2 = s * C @ Rs.T + Ts
+    R2 = R @ Rs.T
+    return R2, -np.einsum("vij,vj->vi", R2, C2)
+
+
+def _rot_change_deg(Ra, Rb):
+    c = (np.einsum("vij,vij->v", Ra, Rb) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+# ---------------------------------------------------------------------------- validation
+def _validate(views, model_points):
+    warn = []
+    seen = {}
+    for v in views:
+        names, px = v.names_pixels()
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise MocapError(f"view {v.name}: landmark {dup[0]} is given more than once", where=f"{v.name}:{dup[0]}")
+        for n, p in zip(names, px):
+            if n not in model_points:
+                raise MocapError(f"view {v.name}: unknown landmark {n!r} (the model has no such landmark)",
+                                 where=f"{v.name}:{n}")
+            if not np.all(np.isfinite(p)):
+                raise MocapError(f"view {v.name}: landmark {n} has a non-finite pixel {p.tolist()}",
+                                 where=f"{v.name}:{n}")
+            w, h = v.size
+            if not (-0.5 <= p[0] <= w - 0.5 and -0.5 <= p[1] <= h - 0.5):
+                raise MocapError(f"view {v.name}: landmark {n} at ({p[0]:.1f}, {p[1]:.1f}) is outside the "
+                                 f"{w}x{h} image", where=f"{v.name}:{n}")
+            seen.setdefault(n, []).append(v.name)
+    single = sorted(n for n, vs in seen.items() if len(vs) < 2)
+    for n in single:
+        warn.append(f"landmark {n} is marked in one view only ({seen[n][0]}); it is skipped "
+                    f"(a point needs two views to be reconstructed)")
+    used = [n for n in model_points if n in seen and n not in single]
+    for v in views:
+        names, _ = v.names_pixels()
+        k = sum(1 for n in names if n in used)
+        if k < MIN_LANDMARKS:
+            raise MocapError(f"view {v.name} has {k} landmarks seen in at least two views; calibration needs at "
+                             f"least {MIN_LANDMARKS}", where=v.name)
+    return used, warn
+
+
+# ---------------------------------------------------------------------------- the loop
+def calibrate(views, model_points, subject_height_m=None, model_height_m=None, bundle=False,
+              max_iter=100, tol=1e-4, patience=3, weights="pixel", polish=True, fail_px=50.0,
+              bundle_kwargs=None):
+    """Calibrate the cameras and reconstruct the landmarks (thesis ch. 4, setups 1-3).
+
+    Parameters
+    ----------
+    views : list of :class:`View`.
+    model_points : dict landmark -> (3,) generic-model landmark position (metres, the rest mesh).
+    subject_height_m : float, optional subject standing height (metric scale, setup 3).
+    model_height_m : float, optional generic model height; default the landmark height of the
+        generic model (head_top to feet) is scaled by ``subject_height_m / model_height_m``.
+    bundle : bool, run the final bundle adjustment (:func:`.bundle.bundle_adjust`).
+    max_iter, tol, patience : stopping rule (relative change of mean reprojection error < tol for
+        ``patience`` iterations, or the cap).
+    weights : ``'pixel'`` (rays weighted by (f/depth)^2) or ``None`` (the thesis's unit weights).
+    polish : bool, Gauss-Newton polish after POSIT (False = the thesis's plain POSIT).
+    fail_px : float, a best iterate whose mean error exceeds this raises :class:`MocapError`.
+
+    Returns
+    -------
+    :class:`CalibrationResult`
+    """
+    t_start = time.perf_counter()
+    timings = {}
+    views = list(views)
+    if not views:
+        raise MocapError("no views to calibrate")
+    if len(views) < 2:
+        raise MocapError(f"calibration needs at least 2 views; got 1 ({views[0].name})")
+    used, warn = _validate(views, model_points)
+    L = used
+    lidx = {n: i for i, n in enumerate(L)}
+    V, N = len(views), len(L)
+    pix = np.zeros((V, N, 2))
+    mask = np.zeros((V, N), bool)
+    for j, v in enumerate(views):
+        names, px = v.names_pixels()
+        for n, p in zip(names, px):
+            if n in lidx:
+                pix[j, lidx[n]] = p
+                mask[j, lidx[n]] = True
+    G = np.array([np.asarray(model_points[n], float) for n in L])
+
+    fixed = np.array([v.camera is not None and v.fixed for v in views])
+    init = np.array([v.camera is not None for v in views])
+    if fixed.any() and not fixed.all():
+        raise MocapError("either all views have fixed cameras (setup 1) or none; views "
+                         + ", ".join(v.name for v, f in zip(views, fixed) if not f) + " have none")
+    if init.any() and not init.all():
+        raise MocapError("initial cameras must be given for all views or none; missing for "
+                         + ", ".join(v.name for v, f in zip(views, init) if not f))
+    setup = 1 if fixed.all() else (2 if init.all() else 3)
+    focal_given = np.array([v.focal_px is not None or (v.camera is not None and setup < 3) for v in views])
+    free_focal = ~focal_given & (setup != 1)
+
+    # metric scale of the generic landmarks (setup 3)
+    gpts = {n: np.asarray(model_points[n], float) for n in model_points}
+    gh = landmark_height(gpts)
+    scale0 = 1.0
+    if subject_height_m is not None:
+        if gh is None:
+            raise MocapError("subject_height_m needs the landmarks head_top and a foot landmark (heel, toe or "
+                             "ankle) on the model")
+        # model_height_m: the generic mesh's standing height; without it the landmark height stands for it
+        scale0 = float(subject_height_m) / float(model_height_m or gh)
+    target_h = gh * scale0 if gh is not None else None
+    G0 = G.mean(0) + (G - G.mean(0)) * scale0
+
+    K = np.zeros((V, 3, 3))
+    for j, v in enumerate(views):
+        if v.focal_px is not None:
+            K[j] = make_K(float(v.focal_px), v.size, v.principal_point)
+        elif v.camera is not None:
+            K[j] = v.camera.K
+    prior = np.full(V, np.nan)
+    for j, v in enumerate(views):
+        if v.focal_mm is not None and v.sensor_width_mm:
+            prior[j] = float(v.focal_mm) / float(v.sensor_width_mm) * v.size[0]
+
+    focal_info = {}
+    t0 = time.perf_counter()
+    if setup in (1, 2):
+        R = np.stack([v.camera.R for v in views])
+        t = np.stack([v.camera.t for v in views])
+        P = _triangulate(R, t, K, pix, mask, weights)
+        P = np.where(np.isfinite(P), P, G0)
+    else:
+        for j, v in enumerate(views):
+            check_configuration(G0[mask[j]], v.name, [n for n, m in zip(L, mask[j]) if m])
+        for j in np.flatnonzero(free_focal):
+            v = views[j]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", MocapWarning)   # judged at the end, on the solved points
+                f, _, _, inf = estimate_focal(G0[mask[j]], pix[j, mask[j]], v.size, v.principal_point, v.name,
+                                              prior_mm=v.focal_mm, sensor_width_mm=v.sensor_width_mm)
+            K[j] = make_K(f, v.size, v.principal_point)
+        R = t = None
+        P = G0.copy()
+    timings["init"] = time.perf_counter() - t0
+
+    history = []
+    best = None
+    calm = 0
+    stop = "iteration cap"
+    converged = setup == 1
+    prev_err = None
+    t0 = time.perf_counter()
+    n_loop = 0 if setup == 1 else max_iter
+    if setup == 1:
+        err = _mean_err(P, pix, mask, K, R, t)
+        history.append({"iter": 0, "mean_px": err, "rot_change_deg": 0.0, "pos_change_m": 0.0})
+        best = (err, 0, R.copy(), t.copy(), K.copy(), P.copy())
+        stop = "cameras given: one triangulation"
+    for it in range(1, n_loop + 1):
+        obj = np.broadcast_to(P, (V, N, 3))
+        Rn, tn, _ = posit_batch(obj, pix, mask, K, tol=1e-6 if polish else 1e-8)
+        if polish or free_focal.any():
+            Rn, tn, K, _ = refine_pose(obj, pix, mask, K, Rn, tn, free_focal=free_focal, n_iter=3 if polish else 2,
+                                       prior_f=prior, prior_sigma_log=0.05)
+        Pn = _triangulate(Rn, tn, K, pix, mask, weights, ref=P.mean(0))
+        bad = ~np.all(np.isfinite(Pn), 1)
+        if bad.any():
+            Pn[bad] = P[bad]
+        if setup == 3 and target_h is not None:   # keep the metric gauge every iteration
+            h = landmark_height(dict(zip(L, Pn)))
+            if h:
+                s = target_h / h
+                c = Pn.mean(0)
+                Pn = c + (Pn - c) * s
+                Rn, tn = _transform_cameras(Rn, tn, s, np.eye(3), (1 - s) * c)
+        err = _mean_err(Pn, pix, mask, K, Rn, tn)
+        if R is not None:
+            drot = float(_rot_change_deg(Rn, R).max())
+            dpos = float(np.linalg.norm(_centers(Rn, tn) - _centers(R, t), axis=1).max())
+        else:
+            drot = dpos = float("nan")
+        R, t, P = Rn, tn, Pn
+        history.append({"iter": it, "mean_px": err, "rot_change_deg": drot, "pos_change_m": dpos})
+        if best is None or err < best[0]:
+            best = (err, it, R.copy(), t.copy(), K.copy(), P.copy())
+        if prev_err is not None and (abs(prev_err - err) / max(prev_err, 1e-12) < tol or abs(prev_err - err) < 1e-7):
+            calm += 1
+            if calm >= patience:
+                stop = f"relative change of the mean reprojection error < {tol:g} for {patience} iterations"
+                converged = True
+                break
+        else:
+            calm = 0
+        prev_err = err
+    timings["loop"] = time.perf_counter() - t0
+    err, best_it, R, t, K, P = best
+    if not converged:
+        warn.append(f"the calibration loop did not meet its stopping rule in {max_iter} iterations; "
+                    f"kept its best iterate (#{best_it}, {err:.2f} px)")
+
+    loop_info = {}
+    if bundle and setup != 1:
+        from .bundle import bundle_adjust
+
+        loop_info = {"mean_error_px": err, "iterations": len(history), "cameras": (R.copy(), t.copy(), K.copy()),
+                     "points": P.copy()}
+        t0 = time.perf_counter()
+        R, t, K, P, binfo = bundle_adjust(R, t, K, P, pix, mask, free_focal=free_focal, prior_f=prior,
+                                          **(bundle_kwargs or {}))
+        timings["bundle"] = time.perf_counter() - t0
+        if not binfo["success"]:
+            warn.append(f"bundle adjustment did not converge ({binfo['message']})")
+
+    # gauge: metric scale + align with the generic model (setup 3)
+    scale = 1.0
+    if setup == 3:
+        if target_h is not None:
+            h = landmark_height(dict(zip(L, P)))
+            if h:
+                scale = target_h / h
+        _, Rs, Ts = similarity_fit(P * scale, G0, scale=False)
+        P = (P * scale) @ Rs.T + Ts
+        R, t = _transform_cameras(R, t, scale, Rs, Ts)
+    elif setup == 2 and subject_height_m is not None and gh is not None:
+        h = landmark_height(dict(zip(L, P)))
+        if h:
+            scale = target_h / h
+            c = P.mean(0)
+            P = c + (P - c) * scale
+            R, t = _transform_cameras(R, t, scale, np.eye(3), (1 - scale) * c)
+
+    res = reprojection_residuals(np.broadcast_to(P, (V, N, 3)), pix, mask, K, R, t)
+    rn = np.linalg.norm(res, axis=2)
+    all_r = rn[mask]
+    cams = {}
+    for j, v in enumerate(views):
+        cams[v.name] = Camera(K[j].copy(), R[j].copy(), t[j].copy(), v.size, name=v.name)
+    for j in np.flatnonzero(free_focal):
+        v = views[j]
+        obj = np.broadcast_to(P, (V, N, 3))[j:j + 1]
+        _, _, _, inf = refine_pose(obj, pix[j:j + 1], mask[j:j + 1], K[j:j + 1], R[j:j + 1], t[j:j + 1],
+                                   free_focal=np.array([True]), n_iter=1)
+        rel = float(inf["focal_rel_std"][0])
+        poor = bool(not np.isfinite(rel) or rel > 0.05)
+        focal_info[v.name] = {"focal_px": float(K[j, 0, 0]), "rel_std": rel, "poorly_determined": poor,
+                              "prior_px": None if not np.isfinite(prior[j]) else float(prior[j])}
+        if poor:
+            msg = (f"view {v.name}: the focal length is poorly determined ({K[j, 0, 0]:.0f} px, relative "
+                   f"uncertainty {rel:.0%}); long lenses need a known focal length (focal_px or focal_mm)")
+            warn.append(msg)
+            warnings.warn(msg, MocapWarning, stacklevel=2)
+    view_err = {v.name: float(rn[j, mask[j]].mean()) for j, v in enumerate(views)}
+    view_max = {v.name: float(rn[j, mask[j]].max()) for j, v in enumerate(views)}
+    lm_err = {n: float(rn[mask[:, i], i].mean()) for i, n in enumerate(L)}
+    resid = {v.name: {n: float(rn[j, i]) for i, n in enumerate(L) if mask[j, i]} for j, v in enumerate(views)}
+    mean_err = float(all_r.mean())
+    if mean_err > fail_px:
+        worst_v = max(view_err, key=view_err.get)
+        worst_l = max(resid[worst_v], key=resid[worst_v].get)
+        raise MocapError(f"calibration did not converge: mean reprojection error {mean_err:.1f} px (worst view "
+                         f"{worst_v}, {view_err[worst_v]:.1f} px, worst landmark there {worst_l}); check the "
+                         f"landmark clicks (left/right swapped?) and focal lengths", where=worst_v)
+    for w_ in warn:
+        if "did not meet" in w_ or "one view only" in w_:
+            warnings.warn(w_, MocapWarning, stacklevel=2)
+    timings["total"] = time.perf_counter() - t_start
+    given = {"setup": setup, "cameras_fixed": bool(fixed.all()), "cameras_initial": bool(init.all() and not fixed.all()),
+             "focal_given": {v.name: bool(g) for v, g in zip(views, focal_given)},
+             "subject_height_m": subject_height_m, "bundle_adjustment": bool(bundle and setup != 1)}
+    if loop_info:
+        Rl, tl, Kl = loop_info.pop("cameras")
+        loop_info["raw"] = (Rl, tl, Kl, loop_info.pop("points"))
+    return CalibrationResult(cameras=cams, points={n: P[i].copy() for i, n in enumerate(L)}, view_errors=view_err,
+                             view_max=view_max, landmark_errors=lm_err, residuals=resid, mean_error=mean_err,
+                             std_error=float(all_r.std()), history=history, best_iter=best_it, converged=converged,
+                             stop_reason=stop, setup=setup, given=given, focal_estimated=focal_info, loop=loop_info,
+                             warnings=warn, timings=timings, scale=scale)
+
+
+def _centers(R, t):
+    return -np.einsum("vji,vj->vi", R, t)
+
+
+def _mean_err(P, pix, mask, K, R, t):
+    V, N = mask.shape
+    r = reprojection_residuals(np.broadcast_to(P, (V, N, 3)), pix, mask, K, R, t)
+    return float(np.linalg.norm(r, axis=2)[mask].mean())
+
+
+def _triangulate(R, t, K, pix, mask, weights, ref=None):
+    """Batched triangulation from arrays (see :func:`.triangulate.triangulate`)."""
+    V, N = mask.shape
+    C = _centers(R, t)
+    h = np.concatenate([pix, np.ones((V, N, 1))], 2)
+    dc = np.einsum("vij,vnj->vni", np.linalg.inv(K), h)
+    d = np.einsum("vni,vij->vnj", dc, R)
+    d /= np.linalg.norm(d, axis=2, keepdims=True)
+    w = None
+    if weights == "pixel":
+        if ref is None:   # the subject's centre from an unweighted first pass
+            P0, st = triangulate_rays(C, d, mask, None)
+            ok = st == 0
+            ref = P0[ok].mean(0) if ok.any() else np.zeros(3)
+        w = (K[:, 0, 0] / np.linalg.norm(C - ref, axis=1)) ** 2
+        w = w / w.mean()
+    elif weights is not None:
+        w = np.asarray(weights, float)
+    P, _ = triangulate_rays(C, d, mask, w)
+    return P
