@@ -61,11 +61,11 @@ venv: $(STAMP)
 $(STAMP): requirements.txt
 	$(call make_venv,$(VENV),$(STAMP),-r requirements.txt)
 
-# bpy 4.2 LTS, with the scipy / opencv / pytest pins of requirements.txt (one source of truth).
+# bpy 4.2 LTS + the numpy Blender 4.2 ships; no scipy/opencv (they must come from the zip's wheels).
 venv42: $(STAMP42)
 
-$(STAMP42): requirements-bpy42.txt requirements.txt
-	$(call make_venv,$(VENV42),$(STAMP42),-r requirements-bpy42.txt $$(grep -E '^(scipy|opencv-contrib-python-headless|pytest)\b' requirements.txt))
+$(STAMP42): requirements-bpy42.txt
+	$(call make_venv,$(VENV42),$(STAMP42),-r requirements-bpy42.txt)
 
 # ---------------------------------------------------------------------------------------------------
 # Tests
@@ -85,7 +85,11 @@ gl-deps:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing; \
 	fi
 
+# The linux wheels are fetched (cached) so the install test can also install the zip with its
+# bundled wheels; without network that one test skips and says so.
 test: venv gl-deps
+	@$(VPY) tools/fetch_wheels.py --platform linux-x64 --download-only >/dev/null \
+	  || echo "test: could not fetch the linux wheels; the bundled-wheel install test will skip"
 	$(VPY) -m pytest tests -q
 
 # Not part of `make test` (creating .venv42 downloads another ~350 MB bpy wheel).

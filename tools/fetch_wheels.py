@@ -15,6 +15,7 @@ Usage::
     python tools/fetch_wheels.py                 # fetch what is missing, rewrite the manifest list
     python tools/fetch_wheels.py --check         # offline: manifest list == what the pins need?
     python tools/fetch_wheels.py --platform linux-x64   # only one platform (repeatable)
+    python tools/fetch_wheels.py --platform linux-x64 --download-only   # cache only (make test)
 """
 from __future__ import annotations
 
@@ -193,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="only this Blender platform (repeatable; default: all)")
     ap.add_argument("--check", action="store_true",
                     help="do not download; exit 1 if the manifest list does not match the pins")
+    ap.add_argument("--download-only", action="store_true",
+                    help="fill the ./wheels cache but leave the manifest as it is")
     args = ap.parse_args(argv)
     platforms = args.platform or list(PLATFORM_TAGS)
     pins = read_pins()
@@ -213,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 print(f"fetch_wheels: cached {name}")
             wheels.append(name)
+    if args.download_only:
+        return 0
     if args.platform:
         # Keep the other platforms' entries when fetching a subset.
         with open(MANIFEST, encoding="utf-8") as fh:
