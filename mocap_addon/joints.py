@@ -42,6 +42,10 @@ DEFAULT_STEPS_DEG = {"shoulder_x": 12.0, "shoulder_z": 12.0, "shoulder_twist": 2
                      "forearm_twist": 25.0}
 """Initial simplex steps lambda_i (eq. 7.2), degrees."""
 
+_JOINT_AXIS = {("shoulder", "x"): "shoulder_x", ("shoulder", "z"): "shoulder_z",
+               ("shoulder", "twist"): "shoulder_twist", ("elbow", "flexion"): "elbow",
+               ("forearm", "twist"): "forearm_twist"}
+
 STAGES = (("upper_arm", (0, 1, 2)), ("forearm", (3, 4)))
 """Hierarchical search order within an arm: parent part first (thesis 7.3), DOF indices."""
 
@@ -82,6 +86,31 @@ class JointConfig:
                 raise MocapError(f"dofs.fixed: unknown DOF {name!r}; DOFs are {list(DOF_NAMES)}")
         cfg.fixed = fixed
         return cfg
+
+    @classmethod
+    def from_take(cls, limits: dict | None, fixed=None) -> "JointConfig":
+        """From a take's ``"limits": {joint: {axis: [lo, hi]}}`` and ``"fixed": [joint, ...]``.
+
+        Joints / axes: ``shoulder`` {``x``, ``z``, ``twist``}, ``elbow`` {``flexion``},
+        ``forearm`` {``twist``}; a full DOF name (``"forearm_twist"``) is accepted in ``fixed`` too.
+        """
+        lim = {}
+        for joint, axes in (limits or {}).items():
+            for ax, lohi in axes.items():
+                name = _JOINT_AXIS.get((joint, ax))
+                if name is None:
+                    known = ", ".join(f"{j}.{a}" for j, a in _JOINT_AXIS)
+                    raise MocapError(f"limits.{joint}.{ax}: unknown joint axis (known: {known})",
+                                     where=f"limits.{joint}.{ax}")
+                lim[name] = list(lohi)
+        fx = []
+        for j in fixed or ():
+            names = [n for (jj, _), n in _JOINT_AXIS.items() if jj == j] or ([j] if j in DOF_NAMES else [])
+            if not names:
+                raise MocapError(f"fixed: unknown joint {j!r} (joints: shoulder, elbow, forearm; "
+                                 f"or a DOF: {', '.join(DOF_NAMES)})", where="fixed")
+            fx += names
+        return cls.from_dict({"limits": lim, "fixed": fx})
 
     def bounds(self):
         """(lower (5,), upper (5,)) radians."""

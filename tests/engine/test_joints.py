@@ -87,3 +87,13 @@ def test_missing_role_names_it(sample_rig):
     del rig.roles["forearm_r"]
     with pytest.raises(MocapError, match="forearm_r"):
         ArmDofs(rig, "r")
+
+
+def test_config_from_take_blocks():
+    cfg = JointConfig.from_take({"elbow": {"flexion": [0, 120]}, "shoulder": {"twist": [-45, 45]}}, ["forearm"])
+    assert cfg.limits["elbow"] == (0.0, 120.0) and cfg.limits["shoulder_twist"] == (-45.0, 45.0)
+    assert cfg.fixed == ("forearm_twist",)
+    with pytest.raises(MocapError, match="knee"):
+        JointConfig.from_take({"knee": {"flexion": [0, 1]}})
+    with pytest.raises(MocapError, match="wrist"):
+        JointConfig.from_take({}, ["wrist"])
