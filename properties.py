@@ -64,6 +64,9 @@ import bpy
 
 from .mocap_addon.rig import LANDMARKS, ROLES
 
+# Blender >= 4.5 warns about "//" paths unless a path property says it supports them.
+_REL = {'PATH_SUPPORTS_BLEND_RELATIVE'} if bpy.app.version >= (4, 5, 0) else set()
+
 _STATES = (('MISSING', "Missing", "Not placed in this view"),
            ('PLACED', "Placed", "Placed by the user"),
            ('PREDICTED', "Predicted", "Projected from the 3D reconstruction; confirm or move it"))
@@ -88,8 +91,6 @@ class MOCAP_PG_landmark(bpy.types.PropertyGroup):
     y: bpy.props.FloatProperty(name="y", description="Pixel row (OpenCV: centre of the top pixel = 0, down)")
     state: bpy.props.EnumProperty(name="State", items=_STATES, default='MISSING')
     error_px: bpy.props.FloatProperty(name="Error", default=-1.0, description="Reprojection error, px")
-    exact: bpy.props.StringProperty(name="Exact", description="Imported value at full precision (internal)",
-                                    options={'HIDDEN'})
 
 
 def _view_name_update(self, context):
@@ -103,8 +104,8 @@ class MOCAP_PG_view(bpy.types.PropertyGroup):
 
     name: bpy.props.StringProperty(name="Name", update=_view_name_update)
     camera: bpy.props.PointerProperty(name="Camera", type=bpy.types.Object, poll=_poll_camera)
-    image_path: bpy.props.StringProperty(name="Photo", subtype='FILE_PATH')
-    mask_path: bpy.props.StringProperty(name="Mask", subtype='FILE_PATH',
+    image_path: bpy.props.StringProperty(name="Photo", subtype='FILE_PATH', options=_REL)
+    mask_path: bpy.props.StringProperty(name="Mask", subtype='FILE_PATH', options=_REL,
                                         description="Silhouette mask image (white = subject), optional")
     width: bpy.props.IntProperty(name="Width", min=0)
     height: bpy.props.IntProperty(name="Height", min=0)
@@ -121,7 +122,7 @@ class MOCAP_PG_view(bpy.types.PropertyGroup):
     camera_given: bpy.props.BoolProperty(name="Camera given", default=False,
                                          description="The camera was given (not solved): fixes or initialises it")
     clip: bpy.props.PointerProperty(name="Video", type=bpy.types.MovieClip)
-    frames_path: bpy.props.StringProperty(name="Frames", subtype='FILE_PATH',
+    frames_path: bpy.props.StringProperty(name="Frames", subtype='FILE_PATH', options=_REL,
                                           description="Numbered image pattern, e.g. //cam1/frame_%04d.png")
     time_offset_s: bpy.props.FloatProperty(name="Time offset (s)", description="This video's clock minus the take's")
     video_fps: bpy.props.FloatProperty(name="Video fps", min=0.0, description="0 = scene fps")
@@ -192,7 +193,8 @@ class MOCAP_PG_state(bpy.types.PropertyGroup):
     apply_to_generic: bpy.props.BoolProperty(name="Also key the generic rig", default=False)
     export_format: bpy.props.EnumProperty(name="Format", items=(('BVH', "BVH", ""), ('FBX', "FBX", "")),
                                           default='BVH')
-    output_dir: bpy.props.StringProperty(name="Output folder", subtype='DIR_PATH', default="//mocap_out")
+    output_dir: bpy.props.StringProperty(name="Output folder", subtype='DIR_PATH', default="//mocap_out",
+                                          options=_REL)
     overlay_show: bpy.props.BoolProperty(name="Overlay", default=True,
                                          description="Draw landmarks and reprojections in camera views")
     overlay_point_size: bpy.props.FloatProperty(name="Point size", default=8.0, min=2.0, max=40.0)
@@ -203,17 +205,8 @@ class MOCAP_PG_state(bpy.types.PropertyGroup):
 # ---------------------------------------------------------------------- helpers
 def ensure_landmarks(view, vocabulary=LANDMARKS):
     """Give ``view.landmarks`` one entry per vocabulary name, in vocabulary order (idempotent)."""
-    have = [lm.name for lm in view.landmarks]
-    if have[:len(vocabulary)] == list(vocabulary):
-        return
-    for name in vocabulary:
-        if name not in have:
-            view.landmarks.add().name = name
-            have.append(name)
-    for i, name in enumerate(vocabulary):
-        j = [lm.name for lm in view.landmarks].index(name)
-        if j != i:
-            view.landmarks.move(j, i)
+    from .mocap_addon.blender.views_io import ensure_landmarks as _ensure
+    _ensure(view, vocabulary)
 
 
 def ensure_roles(state, roles=ROLES):
