@@ -28,7 +28,7 @@ GL_PKGS := libegl1 libgl1 libgl1-mesa-dri libegl-mesa0 libglx-mesa0 libgbm1 \
 BLENDER_EXT = $(VPY) tools/bpy_paths.py blender_ext
 VALID_TAGS  = $(VPY) tools/bpy_paths.py tags
 
-.PHONY: venv venv42 test test-compat gl-deps demo bench build wheels validate sample-rig clean distclean
+.PHONY: venv venv42 test test-compat gl-deps demo bench build wheels wheels-linux validate sample-rig clean distclean
 
 # ---------------------------------------------------------------------------------------------------
 # Environments. The stamp file makes `make venv` idempotent: pip only runs again when the
@@ -87,14 +87,16 @@ gl-deps:
 
 # The linux wheels are fetched (cached) so the install test can also install the zip with its
 # bundled wheels; without network that one test skips and says so.
-test: venv gl-deps
-	@$(VPY) tools/fetch_wheels.py --platform linux-x64 --download-only >/dev/null \
-	  || echo "test: could not fetch the linux wheels; the bundled-wheel install test will skip"
+test: venv gl-deps wheels-linux
 	$(VPY) -m pytest tests -q
 
+wheels-linux: venv
+	@$(VPY) tools/fetch_wheels.py --platform linux-x64 --download-only >/dev/null \
+	  || echo "wheels-linux: could not fetch the linux wheels; the bundled-wheel install tests will skip"
+
 # Not part of `make test` (creating .venv42 downloads another ~350 MB bpy wheel).
-test-compat: venv venv42 gl-deps
-	MOCAP_COMPAT_PYTHON=$(VPY42) $(VPY) -m pytest tests/blender/test_install.py -q -k "bpy42"
+test-compat: venv venv42 gl-deps wheels-linux
+	MOCAP_COMPAT_PYTHON=$(abspath $(VPY42)) $(VPY) -m pytest tests/blender/test_install.py -q -k "bpy42"
 
 # ---------------------------------------------------------------------------------------------------
 # Product

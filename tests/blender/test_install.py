@@ -28,7 +28,8 @@ import ext_build  # noqa: E402
 from ext_build import ROOT  # noqa: E402
 
 CHECK = os.path.join(os.path.dirname(os.path.abspath(__file__)), "install_check.py")
-PY42 = os.environ.get("MOCAP_COMPAT_PYTHON") or os.path.join(ROOT, ".venv42", "bin", "python")
+PY42 = os.path.abspath(os.environ.get("MOCAP_COMPAT_PYTHON")
+                       or os.path.join(ROOT, ".venv42", "bin", "python"))
 
 needs_wheels = pytest.mark.skipif(
     not ext_build.linux_wheels_cached(),
