@@ -1,0 +1,485 @@
+"""The tracker's eyes: the textured puppet rendered with Blender's ``gpu`` module (thesis 7.4-7.7).
+
+:class:`GPUPartRenderer` implements :class:`mocap_addon.criterion.PartRenderer`.
+
+How one part search runs (``begin_part`` then many ``evaluate`` calls):
+
+* Geometry lives on the GPU once: a triangle-soup vertex buffer (rest positions, the 4 strongest
+  bones and weights of every corner, the triangle's body-part label) shared by all views, plus one
+  small per-view buffer of texture coordinates (re-uploaded only when the textures are refreshed).
+* Skinning runs in the vertex shader: bone matrices of ``K`` hypotheses are one float texture
+  (row = hypothesis) and the part is drawn instanced, ``gl_InstanceID`` = hypothesis. Rigid
+  skinning by the dominant bone (the thesis) or linear blend (``rigid=False``).
+* ``begin_part`` renders the static rest of the body (every triangle not touched by a moving bone)
+  once per view into depth/label and colour textures over the part's region of interest (the image
+  box of the sphere the part can reach).
+* ``evaluate`` renders only the moving triangles, each hypothesis and view into its own tile of one
+  framebuffer, tight around that hypothesis' projected bone boxes. The fragment shader compares its
+  depth with the static depth texture (exact occlusion by the rest of the body; the part's own
+  self-occlusion by the depth buffer), samples the texture atlas bilinearly, fetches the real pixel
+  and writes ``(|synt - real| * visible, visible, in_mask)``. A second pass sums blocks of 16x16
+  pixels on the GPU, so the read-back is a few hundred bytes per hypothesis. One call = one pass.
+
+Projection: ``gpu_util.view_projection`` reproduces ``Camera.project`` (OpenCV pixel centres).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..criterion import DEFAULT_OCCLUSION_PENALTY, EvalResult, batched_skinning, combine, subtree
+from ..errors import MocapError
+from ..rig import PARTS
+from ..skeleton import skin, skinning_matrices
+from . import gpu_shaders
+from .gpu_util import buffer_to_numpy, float_texture, init_gpu, matrix_to_gpu, view_projection
+
+EMPTY_Z = 1e30
+BLOCK = 16
+PAD = 2
+
+
+def _face_labels(vertex_parts, faces):
+    """(F,) part id per triangle: the part of the majority of its corners (first corner on ties)."""
+    p = vertex_parts[faces]
+    lab = p[:, 0].copy()
+    lab[p[:, 1] == p[:, 2]] = p[p[:, 1] == p[:, 2], 1]
+    return lab
+
+
+def _top4(weights):
+    """Indices and normalised weights of the 4 strongest bones: ((V, 4) float32, (V, 4) float32)."""
+    W = np.asarray(weights, dtype=np.float64)
+    n = min(4, W.shape[1])
+    idx = np.argsort(-W, axis=1)[:, :n]
+    w = np.take_along_axis(W, idx, axis=1)
+    w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
+    if n < 4:
+        idx = np.hstack([idx, np.zeros((len(W), 4 - n), int)])
+        w = np.hstack([w, np.zeros((len(W), 4 - n))])
+    return idx.astype(np.float32), w.astype(np.float32)
+
+
+class _Target:
+    """An offscreen framebuffer with float colour attachments and a depth buffer."""
+
+    def __init__(self, w, h, n_color=1):
+        import gpu
+
+        self.w, self.h = int(w), int(h)
+        self.color = [gpu.types.GPUTexture((self.w, self.h), format="RGBA32F") for _ in range(n_color)]
+        self.depth = gpu.types.GPUTexture((self.w, self.h), format="DEPTH_COMPONENT24")
+        self.fb = gpu.types.GPUFrameBuffer(depth_slot=self.depth, color_slots=tuple(self.color))
+        self.buf = gpu.types.Buffer("FLOAT", self.w * self.h * 4)
+
+    def read(self, slot=0) -> np.ndarray:
+        """(h, w, 4) float32 of colour slot ``slot``, GL row order (row 0 = bottom)."""
+        with self.fb.bind():
+            self.fb.read_color(0, 0, self.w, self.h, 4, slot, "FLOAT", data=self.buf)
+        return np.array(self.buf).reshape(self.h, self.w, 4)
+
+
+class GPUPartRenderer:
+    """Textured puppet renderer and criterion on Blender's GPU (see module docstring).
+
+    Parameters
+    ----------
+    rig : Rig
+        The subject model (rest mesh, skeleton, weights, parts).
+    cameras : list[Camera]
+        The tracking views (``Camera.name`` = view name, ``Camera.size`` = video size).
+    rigid : bool
+        Rigid skinning by the dominant bone (thesis) or linear-blend skinning.
+    occlusion_penalty : float
+        See :func:`mocap_addon.criterion.combine`.
+    max_batch : int
+        Hypotheses per GPU pass (larger batches are split).
+    near, far : float
+        Clip distances (metres).
+    """
+
+    def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
+                 near=0.05, far=50.0):
+        import gpu
+
+        self.renderer_name = init_gpu()
+        self.rig, self.cameras = rig, list(cameras)
+        if not self.cameras:
+            raise MocapError("the renderer needs at least one camera")
+        self.rigid, self.penalty, self.max_batch = rigid, float(occlusion_penalty), int(max_batch)
+        self.near, self.far = near, far
+        faces = np.asarray(rig.faces, dtype=np.int64)
+        self.faces = faces
+        self.n_faces = len(faces)
+        self.face_label = _face_labels(rig.vertex_parts(), faces)
+        if rigid:
+            bidx = np.zeros((len(rig.verts), 4), np.float32)
+            bidx[:, 0] = rig.dominant_bone()
+            bw = np.zeros((len(rig.verts), 4), np.float32)
+            bw[:, 0] = 1.0
+        else:
+            bidx, bw = _top4(rig.weights)
+        self._bidx, self._bw = bidx, bw
+        corner = faces.ravel()
+        fmt = gpu.types.GPUVertFormat()
+        for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1)):
+            fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
+        self._geo = gpu.types.GPUVertBuf(fmt, len(corner))
+        self._geo.attr_fill("pos", np.ascontiguousarray(rig.verts[corner], np.float32))
+        self._geo.attr_fill("bidx", np.ascontiguousarray(bidx[corner]))
+        self._geo.attr_fill("bw", np.ascontiguousarray(bw[corner]))
+        self._geo.attr_fill("label", np.repeat(self.face_label + 1, 3).astype(np.float32))
+        self._tfmt = gpu.types.GPUVertFormat()
+        self._tfmt.attr_add(id="uvt", comp_type="F32", len=2, fetch_mode="FLOAT")
+        self._tfmt.attr_add(id="fcol", comp_type="F32", len=3, fetch_mode="FLOAT")
+        self._ibo_cache = {}
+        self._targets = {}
+        self.textures = None
+        self._atlas = None
+        self._tex_vbo = [self._texture_vbo(None, v) for v in range(len(self.cameras))]
+        self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
+        self._frame = None
+        self._part = None
+        quad = gpu.types.GPUVertFormat()
+        quad.attr_add(id="pos", comp_type="F32", len=2, fetch_mode="FLOAT")
+        qv = gpu.types.GPUVertBuf(quad, 4)
+        qv.attr_fill("pos", np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], np.float32))
+        self._quad = gpu.types.GPUBatch(type="TRI_STRIP", buf=qv)
+
+    # ------------------------------------------------------------------ textures and frames
+    def _texture_vbo(self, ts, view):
+        import gpu
+
+        F = self.n_faces
+        uvt = np.full((F, 3, 2), -1.0, np.float32)
+        fcol = np.full((F, 3, 3), 0.5, np.float32)
+        if ts is not None:
+            src = ts.sources(view)
+            fcol[:] = ts.part_color[self.face_label][:, None, :]
+            for c in np.unique(src[src >= 0]):
+                sel = np.flatnonzero(src == c)
+                uv = ts.uv[c][self.faces[sel]]  # (n, 3, 2) OpenCV pixels in camera c's frame
+                h = ts.images[c].shape[0]
+                uvt[sel, :, 0] = uv[..., 0] + 0.5 + PAD
+                uvt[sel, :, 1] = self._atlas_row0[c] + PAD + h - uv[..., 1] - 0.5
+        vbo = gpu.types.GPUVertBuf(self._tfmt, 3 * F)
+        vbo.attr_fill("uvt", uvt.reshape(-1, 2))
+        vbo.attr_fill("fcol", fcol.reshape(-1, 3))
+        return vbo
+
+    def set_textures(self, textures) -> None:
+        """Install a :class:`mocap_addon.texture.TextureSet` (learned in the same camera order)."""
+        if len(textures.images) != len(self.cameras):
+            raise MocapError(f"textures were learned for {len(textures.images)} cameras, the renderer has "
+                             f"{len(self.cameras)}")
+        imgs = [np.pad(np.asarray(i)[::-1, :, :3], ((PAD, PAD), (PAD, PAD), (0, 0)), mode="edge") for i in
+                textures.images]
+        W = max(i.shape[1] for i in imgs)
+        H = sum(i.shape[0] for i in imgs)
+        atlas = np.zeros((H, W, 4), np.float32)
+        atlas[..., 3] = 1.0
+        row0, r = [], 0
+        for i in imgs:  # stacked bottom-up in GL order: camera c at rows [row0_c, row0_c + h + 2 PAD)
+            row0.append(r)
+            atlas[r:r + i.shape[0], :i.shape[1], :3] = i / 255.0
+            r += i.shape[0]
+        self._atlas_row0 = row0
+        self._atlas = float_texture(atlas)
+        self.textures = textures
+        self._tex_vbo = [self._texture_vbo(textures, v) for v in range(len(self.cameras))]
+        self._ibo_cache.clear()  # batches hold the old texture buffers
+
+    def set_frame(self, images) -> None:
+        """Real images of the current frame: view name -> (H, W, 3) uint8 RGB (row 0 = top)."""
+        frame = []
+        for cam in self.cameras:
+            if cam.name not in images:
+                raise MocapError(f"no image for view {cam.name!r} in this frame")
+            img = np.asarray(images[cam.name])
+            if img.shape[:2] != (cam.size[1], cam.size[0]):
+                raise MocapError(f"view {cam.name}: frame is {img.shape[1]}x{img.shape[0]}, camera "
+                                 f"expects {cam.size[0]}x{cam.size[1]}")
+            frame.append(img[..., :3])
+        self._frame = frame
+
+    # ------------------------------------------------------------------ batches
+    def _batch(self, view, key, faces_sel):
+        """Cached GPUBatch over the triangles ``faces_sel`` (index array) for ``view``."""
+        import gpu
+
+        ck = (view, key)
+        b = self._ibo_cache.get(ck)
+        if b is None:
+            idx = (3 * np.asarray(faces_sel, np.int64)[:, None] + np.arange(3)).astype(np.int32)
+            ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=idx)
+            b = gpu.types.GPUBatch(type="TRIS", buf=self._geo, elem=ibo)
+            b.vertbuf_add(self._tex_vbo[view])
+            self._ibo_cache[ck] = b
+        return b
+
+    def _target(self, key, w, h, n_color=1):
+        t = self._targets.get(key)
+        if t is None or t.w != w or t.h != h:
+            if len(self._targets) > 16:
+                self._targets.clear()
+            t = self._targets[key] = _Target(w, h, n_color)
+        return t
+
+    def _data_texture(self, S, shifts, rects):
+        """Bone/tile data texture: (K, 3B + 2 nV) RGBA32F, see gpu_shaders."""
+        K, B = S.shape[:2]
+        nV = shifts.shape[1]
+        d = np.zeros((K, 3 * B + 2 * nV, 4), np.float32)
+        d[:, :3 * B] = S[:, :, :3, :].reshape(K, 3 * B, 4)
+        d[:, 3 * B::2, :2] = shifts
+        d[:, 3 * B + 1::2] = rects
+        return float_texture(d)
+
+    def _draw(self, shader, batch, data_tex, vp, roi_size, fb_size, view, K, extra=None):
+        shader.uniform_sampler("bones", data_tex)
+        shader.uniform_sampler("atlas", self._atlas)
+        shader.uniform_float("viewproj", matrix_to_gpu(vp))
+        shader.uniform_float("roi_size", (float(roi_size[0]), float(roi_size[1])))
+        shader.uniform_float("fb_size", (float(fb_size[0]), float(fb_size[1])))
+        shader.uniform_int("view", view)
+        shader.uniform_int("n_bones", self.rig.n_bones)
+        for k, v in (extra or {}).items():
+            if isinstance(v, int):
+                shader.uniform_int(k, v)
+            else:
+                shader.uniform_sampler(k, v)
+        batch.draw_instanced(shader, instance_start=0, instance_count=K)
+
+    def _render_static(self, S0, faces_sel, key, view, roi):
+        """Render triangles at skinning matrices S0 (B,4,4) into an ROI target -> _Target (zl, colour)."""
+        import gpu
+
+        x0, y0, x1, y1 = roi
+        w, h = x1 - x0, y1 - y0
+        t = self._target(("static", key, view), w, h, n_color=2)
+        data = self._data_texture(S0[None], np.zeros((1, len(self.cameras), 2)),
+                                  np.tile([0.0, 0.0, w, h], (1, len(self.cameras), 1)))
+        sh = gpu_shaders.get("static")
+        vp = view_projection(self.cameras[view], self.near, self.far, roi=roi)
+        with t.fb.bind():
+            gpu.state.viewport_set(0, 0, w, h)
+            t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            t.color[0].clear(format="FLOAT", value=(EMPTY_Z, 0.0, 0.0, 0.0))
+            gpu.state.depth_test_set("LESS")
+            gpu.state.depth_mask_set(True)
+            if len(faces_sel):
+                self._draw(sh, self._batch(view, key, faces_sel), data, vp, (w, h), (w, h), view, 1)
+            gpu.state.depth_test_set("NONE")
+        return t
+
+    # ------------------------------------------------------------------ full renders
+    def render(self, pose, view, root_offset=None, faces_sel=None, key="all"):
+        """Full-frame render of the textured puppet in camera ``view`` (index).
+
+        Returns
+        -------
+        image : (H, W, 3) uint8 RGB (row 0 = top); labels : (H, W) int16 part id + 1 (0 = background);
+        depth : (H, W) float32 camera z in metres (inf = background).
+        """
+        cam = self.cameras[view]
+        S0 = skinning_matrices(self.rig, pose, root_offset)
+        sel = np.arange(self.n_faces) if faces_sel is None else faces_sel
+        t = self._render_static(S0, sel, key, view, (0, 0) + tuple(cam.size))
+        zl = t.read(0)[::-1]
+        col = t.read(1)[::-1]
+        img = np.clip(np.rint(col[..., :3] * 255.0), 0, 255).astype(np.uint8)
+        depth = np.where(zl[..., 0] >= EMPTY_Z * 0.5, np.inf, zl[..., 0]).astype(np.float32)
+        return img, np.rint(zl[..., 1]).astype(np.int16), depth
+
+    def occlusion_ratios(self, pose, parts, root_offset=None) -> np.ndarray:
+        """(len(parts),) ``V_j`` (eq. 7.8) pooled over views: a part's pixels in the whole-body label
+        image / its pixels when rendered alone."""
+        vis = np.zeros(len(parts))
+        tot = np.zeros(len(parts))
+        for v in range(len(self.cameras)):
+            _, lab, _ = self.render(pose, v, root_offset)
+            for j, p in enumerate(parts):
+                vis[j] += np.count_nonzero(lab == p + 1)
+                _, lab_j, _ = self.render(pose, v, root_offset, np.flatnonzero(self.face_label == p), f"part{p}")
+                tot[j] += np.count_nonzero(lab_j == p + 1)
+        return np.where(tot > 0, vis / np.maximum(tot, 1), 0.0)
+
+    # ------------------------------------------------------------------ part search
+    def begin_part(self, search_bones, pose, mask_parts=None, root_offset=None, roi=None) -> None:
+        """Render the static body once per view; see ``PartRenderer.begin_part``."""
+        import gpu
+
+        if self._frame is None:
+            raise MocapError("set_frame() must be called before begin_part()")
+        rig = self.rig
+        pose = np.asarray(pose, dtype=np.float64)
+        search_bones = [int(b) for b in search_bones]
+        moving = subtree(rig.bone_parents, search_bones)
+        corner_moving = np.any(moving[self._bidx.astype(np.int64)] & (self._bw > 0), axis=1)
+        face_moving = np.any(corner_moving[self.faces], axis=1)
+        mov_faces = np.flatnonzero(face_moving)
+        stat_faces = np.flatnonzero(~face_moving)
+        if mask_parts is None:
+            mask_parts = sorted({PARTS.index(rig.bone_parts.get(rig.bone_names[b], "torso")) for b in search_bones})
+        mask_bits = int(sum(1 << (int(p) + 1) for p in set(mask_parts)))
+        S0 = skinning_matrices(rig, pose, root_offset)
+        posed = skin(rig, pose, rigid=self.rigid, root_offset=root_offset)
+        # bone boxes for per-hypothesis windows: rest-space AABB of the moving corners each bone drives
+        mv = np.unique(self.faces[mov_faces])
+        used = np.unique(self._bidx[mv][self._bw[mv] > 0].astype(np.int64))
+        boxes = []
+        for b in used:
+            sel = mv[np.any((self._bidx[mv] == b) & (self._bw[mv] > 0), axis=1)]
+            lo, hi = rig.verts[sel].min(0), rig.verts[sel].max(0)
+            boxes.append(np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T)
+        boxes = np.array(boxes) if boxes else np.zeros((0, 8, 3))
+        # reachable sphere around the first search bone's head
+        G = S0 @ np.concatenate([np.c_[rig.bone_heads, np.ones(rig.n_bones)][:, :, None]], axis=0)
+        centre = G[search_bones[0], :3, 0]
+        radius = 1.05 * np.max(np.linalg.norm(posed[mv] - centre, axis=1)) + 0.02 if len(mv) else 0.0
+        views = []
+        for v, cam in enumerate(self.cameras):
+            r = roi.get(cam.name) if roi else None
+            r = self._sphere_roi(cam, centre, radius) if r is None else tuple(int(x) for x in r)
+            t = self._render_static(S0, stat_faces, ("static", id(self)), v, r)
+            x0, y0, x1, y1 = r
+            real = self._frame[v][y0:y1, x0:x1][::-1].astype(np.float32) / 255.0
+            real4 = np.concatenate([real, np.ones(real.shape[:2] + (1,), np.float32)], axis=2)
+            views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4),
+                              vp=view_projection(cam, self.near, self.far, roi=r),
+                              batch=self._batch(v, ("moving", hash(mov_faces.tobytes())), mov_faces)))
+        # the static batch key is per renderer; drop it so the next part re-creates its IBO
+        for v in range(len(self.cameras)):
+            self._ibo_cache.pop((v, ("static", id(self))), None)
+        self._part = dict(pose=pose, moving=moving, mask_bits=mask_bits, boxes=boxes, box_bones=used,
+                          views=views, root_offset=root_offset, n_moving_faces=len(mov_faces),
+                          n_static_faces=len(stat_faces))
+        gpu.state.depth_test_set("NONE")
+
+    def _sphere_roi(self, cam, centre, radius):
+        w, h = cam.size
+        c = np.array(np.meshgrid(*[(x - radius, x + radius) for x in centre], indexing="ij")).reshape(3, -1).T
+        uv, z = cam.project(c, with_depth=True)
+        if np.any(z <= self.near) or not np.all(np.isfinite(uv)):
+            return (0, 0, w, h)
+        x0 = int(np.clip(np.floor(uv[:, 0].min()) - 2, 0, w - 1))
+        y0 = int(np.clip(np.floor(uv[:, 1].min()) - 2, 0, h - 1))
+        x1 = int(np.clip(np.ceil(uv[:, 0].max()) + 3, x0 + 1, w))
+        y1 = int(np.clip(np.ceil(uv[:, 1].max()) + 3, y0 + 1, h))
+        return (x0, y0, x1, y1)
+
+    def end_part(self) -> None:
+        self._part = None
+
+    def _windows(self, S):
+        """Per hypothesis and view image windows (K, nV, 4) int (x0, y0, x1, y1), clipped to the ROI."""
+        P = self._part
+        K = len(S)
+        boxes = P["boxes"]
+        if len(boxes) == 0:
+            return np.zeros((K, len(self.cameras), 4), np.int64)
+        Sb = S[:, P["box_bones"]]  # (K, nb, 4, 4)
+        X = np.einsum("kbij,bcj->kbci", Sb[:, :, :3, :3], boxes) + Sb[:, :, None, :3, 3]
+        X = X.reshape(-1, 3)
+        out = np.zeros((K, len(self.cameras), 4), np.int64)
+        for v, cam in enumerate(self.cameras):
+            x0, y0, x1, y1 = P["views"][v]["roi"]
+            uv, z = cam.project(X, with_depth=True)
+            uv = uv.reshape(K, -1, 2)
+            bad = np.any((z <= self.near).reshape(K, -1), axis=1)
+            lo = np.floor(np.nan_to_num(uv.min(axis=1), nan=x0)) - 1
+            hi = np.ceil(np.nan_to_num(uv.max(axis=1), nan=x1)) + 2
+            lo[bad] = (x0, y0)
+            hi[bad] = (x1, y1)
+            out[:, v, 0] = np.clip(lo[:, 0], x0, x1)
+            out[:, v, 1] = np.clip(lo[:, 1], y0, y1)
+            out[:, v, 2] = np.clip(hi[:, 0], x0, x1)
+            out[:, v, 3] = np.clip(hi[:, 1], y0, y1)
+        return out
+
+    def evaluate(self, poses) -> EvalResult:
+        """Criterion of ``K`` hypotheses ((K, B, 3, 3) or (B, 3, 3)); one GPU pass per ``max_batch``."""
+        if self._part is None:
+            raise MocapError("begin_part() must be called before evaluate()")
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim == 3:
+            poses = poses[None]
+        parts = [self._evaluate(poses[i:i + self.max_batch]) for i in range(0, len(poses), self.max_batch)]
+        sums = np.concatenate(parts, axis=0)  # (K, nV, 3)
+        return combine(sums[..., 0], sums[..., 1], sums[..., 2], self.penalty)
+
+    def _evaluate(self, poses):
+        import gpu
+
+        P = self._part
+        K, nV = len(poses), len(self.cameras)
+        S = batched_skinning(self.rig, P["pose"], poses, P["moving"], P["root_offset"])
+        win = self._windows(S)
+        size = win[..., 2:] - win[..., :2]
+        tw = int(max(1, size[..., 0].max()))
+        th = int(max(1, size[..., 1].max()))
+        tw, th = -(-tw // BLOCK) * BLOCK, -(-th // BLOCK) * BLOCK
+        n_tiles = K * nV
+        ncols = int(max(1, min(n_tiles, np.ceil(np.sqrt(n_tiles * th / tw)))))
+        nrows = -(-n_tiles // ncols)
+        FW, FH = ncols * tw, nrows * th
+        tile = np.arange(n_tiles)
+        origin = np.stack([(tile % ncols) * tw, (tile // ncols) * th], axis=1).reshape(nV, K, 2).transpose(1, 0, 2)
+        shifts = np.zeros((K, nV, 2))
+        rects = np.zeros((K, nV, 4))
+        for v in range(nV):
+            x0, y0, x1, y1 = P["views"][v]["roi"]
+            # window origin in ROI-GL coordinates (bottom-left): x = wx0 - x0, y = y1 - (wy0 + th)
+            gx = win[:, v, 0] - x0
+            gy = y1 - win[:, v, 1] - th
+            shifts[:, v, 0] = origin[:, v, 0] - gx
+            shifts[:, v, 1] = origin[:, v, 1] - gy
+            lo = np.maximum(origin[:, v], shifts[:, v])
+            hi = np.minimum(origin[:, v] + (tw, th), shifts[:, v] + (x1 - x0, y1 - y0))
+            empty = np.any(size[:, v] <= 0, axis=1)[:, None]
+            rects[:, v] = np.where(empty, 0.0, np.concatenate([lo, hi], axis=1))
+        data = self._data_texture(S, shifts, rects)
+        t = self._target("tiles", FW, FH)
+        sh = gpu_shaders.get("crit")
+        with t.fb.bind():
+            gpu.state.viewport_set(0, 0, FW, FH)
+            t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            gpu.state.depth_test_set("LESS")
+            gpu.state.depth_mask_set(True)
+            for v in range(nV):
+                V = P["views"][v]
+                x0, y0, x1, y1 = V["roi"]
+                self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
+                           {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"]})
+            gpu.state.depth_test_set("NONE")
+        rtw, rth = tw // BLOCK, th // BLOCK
+        RW, RH = ncols * rtw, nrows * rth
+        r = self._target("reduce", RW, RH)
+        rs = gpu_shaders.get("reduce")
+        with r.fb.bind():
+            gpu.state.viewport_set(0, 0, RW, RH)
+            rs.uniform_sampler("src", t.color[0])
+            rs.uniform_int("tile", (tw, th))
+            rs.uniform_int("rtile", (rtw, rth))
+            rs.uniform_int("block", BLOCK)
+            self._quad.draw(rs)
+        red = r.read(0)  # (RH, RW, 4)
+        sums = red.reshape(nrows, rth, ncols, rtw, 4).sum(axis=(1, 3), dtype=np.float64).reshape(-1, 4)[:n_tiles]
+        return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
+
+    # ------------------------------------------------------------------ thesis-faithful baseline
+    def evaluate_faithful(self, poses, mask_parts) -> EvalResult:
+        """The thesis's loop (7.7): per hypothesis and view, render the full puppet over the full frame,
+        read colour and labels back, compute eq. 7.6 on the CPU. No occlusion penalty (U = N)."""
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim == 3:
+            poses = poses[None]
+        labels = np.array([p + 1 for p in mask_parts])
+        K, nV = len(poses), len(self.cameras)
+        es, n = np.zeros((K, nV)), np.zeros((K, nV))
+        for k in range(K):
+            for v in range(nV):
+                img, lab, _ = self.render(poses[k], v)
+                m = np.isin(lab, labels)
+                d = np.abs(img[m].astype(np.int16) - self._frame[v][m].astype(np.int16)).mean(axis=1)
+                es[k, v], n[k, v] = d.sum(), m.sum()
+        return combine(es, n, n, self.penalty)

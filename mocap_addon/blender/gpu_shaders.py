@@ -1,0 +1,214 @@
+"""GLSL shaders of the puppet renderer, built lazily through ``GPUShaderCreateInfo``.
+
+Never called at import or register time: :func:`get` creates a shader on first use and caches it.
+
+Conventions shared with ``gpu_render``:
+
+* Bone data texture ``bones`` (RGBA32F): row ``k`` = hypothesis ``k``; texels ``3 b .. 3 b + 2`` are the
+  rows of bone ``b``'s (3 x 4) skinning matrix; texel ``3 B + v`` holds view ``v``'s window shift
+  ``(dx, dy)`` (framebuffer = ROI window coordinates + shift), texel ``3 B + 2 v + 1`` the valid
+  framebuffer rectangle ``(x0, y0, x1, y1)`` of that hypothesis' tile.
+* Atlas texture coordinates ``uvt`` are continuous texel coordinates (texel centre at i + 0.5, GL
+  row 0 = atlas bottom); ``uvt.x < 0`` selects the per-vertex fallback colour.
+* ``static_zl`` (RGBA32F): r = camera depth z of the static body (1e30 = empty), g = label.
+"""
+from __future__ import annotations
+
+_CACHE = {}
+
+_VERT_COMMON = """
+vec3 skin_pos(int k)
+{
+  vec4 p = vec4(pos, 1.0);
+  vec3 o = vec3(0.0);
+  for (int i = 0; i < 4; i++) {
+    float w = bw[i];
+    if (w == 0.0) continue;
+    int b = int(bidx[i] + 0.5);
+    vec4 r0 = texelFetch(bones, ivec2(3 * b + 0, k), 0);
+    vec4 r1 = texelFetch(bones, ivec2(3 * b + 1, k), 0);
+    vec4 r2 = texelFetch(bones, ivec2(3 * b + 2, k), 0);
+    o += w * vec3(dot(r0, p), dot(r1, p), dot(r2, p));
+  }
+  return o;
+}
+"""
+
+_FRAG_COMMON = """
+vec3 sample_atlas(vec2 t)
+{
+  vec2 p = t - 0.5;
+  vec2 f = fract(p);
+  ivec2 i0 = ivec2(floor(p));
+  ivec2 mx = textureSize(atlas, 0) - 1;
+  ivec2 a = clamp(i0, ivec2(0), mx);
+  ivec2 b = clamp(i0 + 1, ivec2(0), mx);
+  vec3 c00 = texelFetch(atlas, ivec2(a.x, a.y), 0).rgb;
+  vec3 c10 = texelFetch(atlas, ivec2(b.x, a.y), 0).rgb;
+  vec3 c01 = texelFetch(atlas, ivec2(a.x, b.y), 0).rgb;
+  vec3 c11 = texelFetch(atlas, ivec2(b.x, b.y), 0).rgb;
+  return mix(mix(c00, c10, f.x), mix(c01, c11, f.x), f.y);
+}
+"""
+
+
+def _puppet_info(mode):
+    """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms)."""
+    import gpu
+
+    iface = gpu.types.GPUStageInterfaceInfo(f"mocap_puppet_{mode}_iface")
+    iface.smooth("VEC2", "v_uvt")
+    iface.smooth("VEC3", "v_fcol")
+    iface.smooth("FLOAT", "v_z")
+    iface.flat("FLOAT", "v_label")
+    iface.flat("VEC4", "v_rect")
+    iface.flat("VEC2", "v_shift")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC4", "bidx")
+    info.vertex_in(2, "VEC4", "bw")
+    info.vertex_in(3, "FLOAT", "label")
+    info.vertex_in(4, "VEC2", "uvt")
+    info.vertex_in(5, "VEC3", "fcol")
+    info.vertex_out(iface)
+    info.sampler(0, "FLOAT_2D", "bones")
+    info.sampler(1, "FLOAT_2D", "atlas")
+    info.push_constant("MAT4", "viewproj")
+    info.push_constant("VEC2", "roi_size")
+    info.push_constant("VEC2", "fb_size")
+    info.push_constant("INT", "view")
+    info.push_constant("INT", "n_bones")
+    if mode == "crit":
+        info.sampler(2, "FLOAT_2D", "static_zl")
+        info.sampler(3, "FLOAT_2D", "real")
+        info.push_constant("INT", "mask_bits")
+        info.fragment_out(0, "VEC4", "out_terms")
+    else:
+        info.fragment_out(0, "VEC4", "out_zl")
+        info.fragment_out(1, "VEC4", "out_color")
+    info.vertex_source(_VERT_COMMON + """
+void main()
+{
+  int k = gl_InstanceID;
+  vec3 X = skin_pos(k);
+  vec4 c = viewproj * vec4(X, 1.0);
+  vec4 sh = texelFetch(bones, ivec2(3 * n_bones + 2 * view, k), 0);
+  vec4 rect = texelFetch(bones, ivec2(3 * n_bones + 2 * view + 1, k), 0);
+  /* ROI window -> framebuffer window: fb = win + sh.xy ; valid framebuffer rectangle: rect */
+  vec2 s = roi_size / fb_size;
+  c.xy = c.xy * s + c.w * (s - 1.0 + 2.0 * sh.xy / fb_size);
+  gl_Position = c;
+  v_uvt = uvt;
+  v_fcol = fcol;
+  v_z = c.w;
+  v_label = label;
+  v_rect = rect;
+  v_shift = sh.xy;
+}
+""")
+    if mode == "crit":
+        frag = _FRAG_COMMON + """
+void main()
+{
+  vec2 fc = gl_FragCoord.xy;
+  if (fc.x < v_rect.x || fc.y < v_rect.y || fc.x >= v_rect.z || fc.y >= v_rect.w) discard;
+  ivec2 p = ivec2(fc - v_shift);
+  float zs = texelFetch(static_zl, p, 0).r;
+  float m = float((mask_bits >> int(v_label + 0.5)) & 1);
+  float vis = (v_z <= zs) ? m : 0.0;
+  vec3 synt = (v_uvt.x < 0.0) ? v_fcol : sample_atlas(v_uvt);
+  vec3 rl = texelFetch(real, p, 0).rgb;
+  float e = dot(abs(synt - rl), vec3(85.0));  /* mean over RGB, 0..255 units */
+  out_terms = vec4(e * vis, vis, m, 0.0);
+}
+"""
+    else:
+        frag = _FRAG_COMMON + """
+void main()
+{
+  vec2 fc = gl_FragCoord.xy;
+  if (fc.x < v_rect.x || fc.y < v_rect.y || fc.x >= v_rect.z || fc.y >= v_rect.w) discard;
+  vec3 synt = (v_uvt.x < 0.0) ? v_fcol : sample_atlas(v_uvt);
+  out_zl = vec4(v_z, v_label, 0.0, 1.0);
+  out_color = vec4(synt, 1.0);
+}
+"""
+    info.fragment_source(frag)
+    return info
+
+
+def _reduce_info():
+    import gpu
+
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC2", "pos")
+    info.sampler(0, "FLOAT_2D", "src")
+    info.push_constant("IVEC2", "tile")      # source tile size (px)
+    info.push_constant("IVEC2", "rtile")     # reduced tile size (px)
+    info.push_constant("INT", "block")
+    info.fragment_out(0, "VEC4", "out_sum")
+    info.vertex_source("void main() { gl_Position = vec4(pos, 0.0, 1.0); }")
+    info.fragment_source("""
+void main()
+{
+  ivec2 o = ivec2(gl_FragCoord.xy);
+  ivec2 t = o / rtile;
+  ivec2 i = o - t * rtile;
+  ivec2 s0 = t * tile + i * block;
+  ivec2 s1 = min(s0 + block, t * tile + tile);
+  vec4 acc = vec4(0.0);
+  for (int y = s0.y; y < s1.y; y++) {
+    for (int x = s0.x; x < s1.x; x++) {
+      acc += texelFetch(src, ivec2(x, y), 0);
+    }
+  }
+  out_sum = acc;
+}
+""")
+    return info
+
+
+def _flat_info():
+    """Simple test / overlay shader: world positions, per-vertex colour, optional texture."""
+    import gpu
+
+    iface = gpu.types.GPUStageInterfaceInfo("mocap_flat_iface")
+    iface.smooth("VEC4", "v_col")
+    iface.smooth("VEC2", "v_uv")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC4", "col")
+    info.vertex_in(2, "VEC2", "uv")
+    info.vertex_out(iface)
+    info.sampler(0, "FLOAT_2D", "tex")
+    info.push_constant("MAT4", "viewproj")
+    info.push_constant("INT", "use_tex")
+    info.fragment_out(0, "VEC4", "out_color")
+    info.vertex_source("void main() { gl_Position = viewproj * vec4(pos, 1.0); v_col = col; v_uv = uv; }")
+    info.fragment_source("""
+void main()
+{
+  if (use_tex != 0) {
+    ivec2 sz = textureSize(tex, 0);
+    ivec2 p = clamp(ivec2(floor(v_uv * vec2(sz))), ivec2(0), sz - 1);
+    out_color = texelFetch(tex, p, 0);
+  } else {
+    out_color = v_col;
+  }
+}
+""")
+    return info
+
+
+_BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_info("crit"),
+             "reduce": _reduce_info, "flat": _flat_info}
+
+
+def get(name):
+    """The cached ``GPUShader`` ``name`` ('static', 'crit', 'reduce', 'flat'), created on first use."""
+    import gpu
+
+    sh = _CACHE.get(name)
+    if sh is None:
+        sh = _CACHE[name] = gpu.shader.create_from_info(_BUILDERS[name]())
+    return sh

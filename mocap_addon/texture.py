@@ -1,0 +1,263 @@
+"""Texture learning (thesis 7.4): back-project the pre-positioned puppet into each camera's frame.
+
+For every camera the vertices of the posed mesh are projected into that camera's image (the
+*texture image*); a vertex is *visible* when it lies in front of the camera, inside the image and not
+behind other surface (depth test against a z-buffer of the whole mesh). A triangle can take its
+texture from a camera when its three vertices are visible there and it faces that camera. The
+renderer paints each view with its own camera's texture first and uses the other cameras only for
+surfaces the own camera never saw (illumination consistency, 7.4); surfaces no camera saw get the mean
+colour of their body part. :class:`TextureLearner` refreshes the texture images every ``every``
+frames.
+
+Also here: :func:`rasterize`, a vectorised numpy z-buffer (depth + face id per pixel, OpenCV pixel
+centres) used for the visibility test and by the CPU reference renderer.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MocapError
+
+
+# ---------------------------------------------------------------------------------- z-buffer
+def rasterize(uv, z, faces, size, face_subset=None):
+    """Z-buffer of a triangle mesh in image space.
+
+    Parameters
+    ----------
+    uv : (V, 2) float vertex pixels (OpenCV: pixel (i, j) has its centre at x=i, y=j).
+    z : (V,) float camera-frame depths (metres); triangles with a vertex at z <= 0 are skipped.
+    faces : (F, 3) int triangles.
+    size : (w, h) image size.
+    face_subset : (F,) bool, optional — rasterise only these faces.
+
+    Returns
+    -------
+    depth : (h, w) float64, perspective-correct camera depth of the nearest surface (inf = none).
+    face : (h, w) int64, index of that triangle (-1 = none).
+    bary : (h, w, 3) float64 perspective-correct barycentric coordinates of the pixel centre.
+
+    A pixel belongs to a triangle when its centre lies inside it (top-left ties not resolved: edges
+    shared by two triangles may be claimed by either — harmless for depth tests).
+    """
+    w, h = size
+    uv = np.asarray(uv, float)
+    z = np.asarray(z, float)
+    faces = np.asarray(faces)
+    fid = np.arange(len(faces))
+    ok = np.all(z[faces] > 0, axis=1) & np.all(np.isfinite(uv[faces]).reshape(len(faces), -1), axis=1)
+    if face_subset is not None:
+        ok &= face_subset
+    fid = fid[ok]
+    P = uv[faces[fid]]  # (F, 3, 2)
+    lo = np.ceil(P.min(axis=1) - 1e-9).astype(np.int64)
+    hi = np.floor(P.max(axis=1) + 1e-9).astype(np.int64)
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, [w - 1, h - 1])
+    keep = np.all(hi >= lo, axis=1)
+    fid, P, lo, hi = fid[keep], P[keep], lo[keep], hi[keep]
+    ext = np.max(hi - lo + 1, axis=1)
+    d0 = P[:, 1] - P[:, 0]
+    d1 = P[:, 2] - P[:, 0]
+    area = d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0]
+    good = np.abs(area) > 1e-12
+    fid, P, lo, ext, area = fid[good], P[good], lo[good], ext[good], area[good]
+    pix_all, z_all, f_all, b_all = [], [], [], []
+    invz = 1.0 / z[faces[fid]]  # (F, 3)
+    # bucket triangles by bounding-box extent (powers of two) and test a dense grid per bucket
+    sizes = 1 << np.ceil(np.log2(np.maximum(ext, 1))).astype(np.int64)
+    for s in np.unique(sizes):
+        sel = np.flatnonzero(sizes == s)
+        for chunk in np.array_split(sel, max(1, int(len(sel) * s * s // 2_000_000) + 1)):
+            if len(chunk) == 0:
+                continue
+            g = np.arange(s)
+            gx = lo[chunk, 0][:, None, None] + g[None, None, :]
+            gy = lo[chunk, 1][:, None, None] + g[None, :, None]
+            gx, gy = np.broadcast_arrays(gx, gy)
+            Pc = P[chunk]
+            px = gx - Pc[:, 0, 0][:, None, None]
+            py = gy - Pc[:, 0, 1][:, None, None]
+            a = area[chunk][:, None, None]
+            e0 = Pc[:, 1] - Pc[:, 0]
+            e1 = Pc[:, 2] - Pc[:, 0]
+            l1 = (px * e1[:, 1][:, None, None] - py * e1[:, 0][:, None, None]) / a
+            l2 = (e0[:, 0][:, None, None] * py - e0[:, 1][:, None, None] * px) / a
+            l0 = 1.0 - l1 - l2
+            eps = -1e-9
+            inside = (l0 >= eps) & (l1 >= eps) & (l2 >= eps) & (gx < w) & (gy < h)
+            k, yy, xx = np.nonzero(inside)
+            L = np.stack([l0[k, yy, xx], l1[k, yy, xx], l2[k, yy, xx]], axis=1)
+            iz = invz[chunk][k]
+            wz = L * iz
+            zz = 1.0 / wz.sum(axis=1)
+            pix_all.append(gy[k, yy, xx] * w + gx[k, yy, xx])
+            z_all.append(zz)
+            f_all.append(fid[chunk][k])
+            b_all.append(wz * zz[:, None])
+    depth = np.full(h * w, np.inf)
+    face = np.full(h * w, -1, dtype=np.int64)
+    bary = np.zeros((h * w, 3))
+    if pix_all:
+        pix = np.concatenate(pix_all)
+        zz = np.concatenate(z_all)
+        ff = np.concatenate(f_all)
+        bb = np.concatenate(b_all)
+        order = np.lexsort((zz, pix))
+        pix, zz, ff, bb = pix[order], zz[order], ff[order], bb[order]
+        first = np.ones(len(pix), dtype=bool)
+        first[1:] = pix[1:] != pix[:-1]
+        depth[pix[first]] = zz[first]
+        face[pix[first]] = ff[first]
+        bary[pix[first]] = bb[first]
+    return depth.reshape(h, w), face.reshape(h, w), bary.reshape(h, w, 3)
+
+
+def vertex_visibility(camera, verts, faces, tol=0.01, depth=None):
+    """Which vertices a camera sees.
+
+    Parameters
+    ----------
+    camera : Camera
+    verts : (V, 3) posed world vertices (metres); faces : (F, 3) triangles.
+    tol : float, depth tolerance in metres (a vertex up to ``tol`` behind the z-buffer is visible).
+    depth : (h, w) float, optional precomputed z-buffer (e.g. from the GPU renderer).
+
+    Returns
+    -------
+    uv : (V, 2) float64 pixels; visible : (V,) bool.
+    """
+    uv, z = camera.project(verts, with_depth=True)
+    if depth is None:
+        depth = rasterize(uv, z, faces, camera.size)[0]
+    w, h = camera.size
+    inside = (z > 0) & camera.in_image(np.nan_to_num(uv, nan=-10.0))
+    vis = np.zeros(len(verts), dtype=bool)
+    idx = np.flatnonzero(inside)
+    u = np.clip(np.rint(uv[idx]).astype(np.int64), 0, [w - 1, h - 1])
+    # minimum depth of the 3x3 neighbourhood: a vertex sits on the boundary of its own triangles
+    zmin = np.full(len(idx), np.inf)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            x = np.clip(u[:, 0] + dx, 0, w - 1)
+            y = np.clip(u[:, 1] + dy, 0, h - 1)
+            zmin = np.minimum(zmin, depth[y, x])
+    vis[idx] = z[idx] <= zmin + tol
+    return uv, vis
+
+
+@dataclass
+class TextureSet:
+    """Per-camera texture images and texture coordinates learned at one frame.
+
+    Attributes
+    ----------
+    images : list of (h_c, w_c, 3) uint8 RGB frames (row 0 = top), one per camera.
+    uv : (C, V, 2) float32 texture coordinates = OpenCV pixels of each vertex in camera c's frame.
+    face_visible : (C, F) bool, triangle fully visible and front-facing in camera c.
+    face_area : (C, F) float32 projected area in pixels (0 where not visible): the source ranking.
+    part_color : (P, 3) float32 mean RGB (0..1) of each body part's visible texture (fallback).
+    frame : int frame the textures were learned at.
+    """
+
+    images: list
+    uv: np.ndarray
+    face_visible: np.ndarray
+    face_area: np.ndarray
+    part_color: np.ndarray
+    frame: int = 0
+
+    def sources(self, view: int) -> np.ndarray:
+        """(F,) int texture source camera of each triangle when rendering camera ``view``: the view
+        itself where it saw the triangle, else the camera that saw it largest, else -1 (fallback)."""
+        area = self.face_area.copy()
+        best = np.argmax(area, axis=0)
+        src = np.where(area[best, np.arange(area.shape[1])] > 0, best, -1)
+        return np.where(self.face_visible[view], view, src)
+
+
+def learn_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15, frame=0, depth=None,
+                   tol=0.01) -> TextureSet:
+    """Back-project the posed puppet into each camera's frame (thesis 7.4).
+
+    Parameters
+    ----------
+    cameras : list[Camera]; images : list of (h, w, 3) uint8 RGB, same order.
+    verts : (V, 3) posed world vertices of the pre-positioned (or tracked) puppet.
+    faces : (F, 3) int triangles.
+    vertex_parts : (V,) int part id per vertex (``Rig.vertex_parts()``) for the fallback colours.
+    depth : list of (h, w) z-buffers per camera, optional (default: numpy :func:`rasterize`).
+    tol : depth tolerance (metres).
+
+    Returns
+    -------
+    TextureSet
+    """
+    if len(cameras) != len(images):
+        raise MocapError(f"texture learning got {len(cameras)} cameras but {len(images)} images")
+    faces = np.asarray(faces)
+    C, V, F = len(cameras), len(verts), len(faces)
+    uvs = np.zeros((C, V, 2), np.float32)
+    fvis = np.zeros((C, F), bool)
+    farea = np.zeros((C, F), np.float32)
+    col_sum = np.zeros((n_parts, 3))
+    col_n = np.zeros(n_parts)
+    for c, (cam, img) in enumerate(zip(cameras, images)):
+        img = np.asarray(img)
+        if img.shape[:2] != (cam.size[1], cam.size[0]):
+            raise MocapError(f"view {cam.name}: frame is {img.shape[1]}x{img.shape[0]} but the camera "
+                             f"is {cam.size[0]}x{cam.size[1]}")
+        uv, vis = vertex_visibility(cam, verts, faces, tol, None if depth is None else depth[c])
+        uvs[c] = np.nan_to_num(uv, nan=-1.0)
+        P = uv[faces]
+        a = 0.5 * ((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1])
+                   - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
+        # front-facing: outward normal towards the camera
+        X = verts[faces]
+        n = np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
+        front = np.einsum("fi,fi->f", n, cam.center - X.mean(axis=1)) > 0
+        ok = np.all(vis[faces], axis=1) & front & np.isfinite(a)
+        fvis[c] = ok
+        farea[c] = np.where(ok, np.abs(np.nan_to_num(a)), 0.0)
+        if vertex_parts is not None and np.any(vis):
+            iv = np.flatnonzero(vis)
+            px = np.clip(np.rint(uv[iv]).astype(int), 0, [cam.size[0] - 1, cam.size[1] - 1])
+            rgb = img[px[:, 1], px[:, 0], :3] / 255.0
+            np.add.at(col_sum, vertex_parts[iv], rgb)
+            np.add.at(col_n, vertex_parts[iv], 1)
+    mean_all = col_sum.sum(0) / max(col_n.sum(), 1)
+    part_color = np.where(col_n[:, None] > 0, col_sum / np.maximum(col_n, 1)[:, None], mean_all)
+    return TextureSet(images=[np.asarray(i)[..., :3].astype(np.uint8) for i in images], uv=uvs,
+                      face_visible=fvis, face_area=farea, part_color=part_color.astype(np.float32),
+                      frame=int(frame))
+
+
+class TextureLearner:
+    """Refresh the textures every ``every`` frames (thesis 7.4: "updated once every few frames").
+
+    >>> learner = TextureLearner(cameras, faces, vertex_parts, every=10)
+    >>> if learner.update(frame, posed_verts, images):   # True when re-learned
+    ...     renderer.set_textures(learner.textures)
+    """
+
+    def __init__(self, cameras, faces, vertex_parts=None, every=10, tol=0.01):
+        if every < 1:
+            raise MocapError(f"texture refresh interval must be at least 1 frame, got {every}")
+        self.cameras, self.faces, self.vertex_parts = list(cameras), np.asarray(faces), vertex_parts
+        self.every, self.tol = int(every), tol
+        self.textures: TextureSet | None = None
+
+    def due(self, frame: int) -> bool:
+        return self.textures is None or frame - self.textures.frame >= self.every
+
+    def update(self, frame, verts, images, force=False, depth=None) -> bool:
+        """Re-learn when due (or ``force``). ``images``: list in camera order or dict name -> image."""
+        if not (force or self.due(frame)):
+            return False
+        if isinstance(images, dict):
+            images = [images[c.name] for c in self.cameras]
+        self.textures = learn_textures(self.cameras, images, verts, self.faces, self.vertex_parts,
+                                       frame=frame, depth=depth, tol=self.tol)
+        return True
