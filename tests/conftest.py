@@ -5,7 +5,9 @@
   folder (set before bpy is first imported) so nothing touches the developer's Blender config.
 * Artifacts a person may want to look at go to ``artifacts/`` (``ARTIFACTS`` fixture).
 """
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 
@@ -14,7 +16,14 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ARTIFACTS_DIR = os.path.join(ROOT, "artifacts")
 
-os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="mocap_blender_user_"))
+# Always a fresh, empty folder (never the developer's own Blender config, even if their shell sets
+# BLENDER_USER_RESOURCES); MOCAP_TEST_USER_RESOURCES names a folder to keep for debugging.
+if os.environ.get("MOCAP_TEST_USER_RESOURCES"):
+    os.environ["BLENDER_USER_RESOURCES"] = os.environ["MOCAP_TEST_USER_RESOURCES"]
+else:
+    _sandbox = tempfile.mkdtemp(prefix="mocap_blender_user_")
+    os.environ["BLENDER_USER_RESOURCES"] = _sandbox
+    atexit.register(shutil.rmtree, _sandbox, ignore_errors=True)
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
