@@ -8,6 +8,13 @@ Conventions: metres, Blender world axes (Z up, the figure faces -Y), ``.L`` = su
 Each bone has a rest frame ``bone_rest (B, 3, 3)`` whose columns are the bone's local x, y, z axes in
 world coordinates, y along head -> tail (Blender's convention) and x the normal of the bone's
 rotation plane (the hinge axis of elbows and knees), so a bone's Blender roll follows from it.
+
+Hinge sign (sample rig, tested in ``tests/engine/test_rig.py``): a positive (right-handed) rotation
+about a bone's local +x *flexes* the elbow (forearm bones: the hand moves towards the shoulder),
+the knee (shin bones: the foot moves backwards, +Y), the spine and neck (forward bend, -Y) and the
+shoulder (upper arm swings forward); on the thigh it *extends* the hip (leg moves backwards), since
+hip and knee flexion turn opposite ways about the same axis.  Left and right axes are mirror images
+(axial vectors: ``(x, y, z) -> (x, -y, -z)``), so the same sign means the same motion on both sides.
 """
 from __future__ import annotations
 
@@ -184,6 +191,7 @@ def load_sample_rig(path=SAMPLE_RIG_PATH) -> Rig:
     normal = np.cross(planes[:, 1] - planes[:, 0], planes[:, 2] - planes[:, 0])
     # make left/right hinge normals mirror images and point to the subject's lateral side consistently
     normal = _consistent_normals(names, heads, tails, normal)
+    normal = _flexion_sign(names, heads, tails, normal)
     rest = rest_frames(heads, tails, normal)
     V = len(d["verts"])
     W = np.zeros((V, len(names)), dtype=np.float32)
@@ -215,6 +223,27 @@ def _consistent_normals(names, heads, tails, normal):
         if np.linalg.norm(out[i]) < 0.5:
             out[i] = [1.0, 0.0, 0.0]
     return out
+
+
+def _flexion_sign(names, heads, tails, normal):
+    """Flip all hinge normals together so that +x of ``lowerarm01.L`` flexes the elbow.
+
+    A right-handed rotation of the forearm's first bone about its +x must bring the wrist towards
+    the shoulder (smaller elbow angle).  The sign is global (left/right stay mirror images), so
+    with the sample data +x also flexes the knee (shin), the spine and neck (forward bend) and
+    the shoulder (arm forward), while +x of the thigh extends the hip (leg backward).
+    """
+    if "lowerarm01.L" not in names or "upperarm01.L" not in names:
+        return normal
+    f, u = names.index("lowerarm01.L"), names.index("upperarm01.L")
+    d_up = heads[f] - heads[u]
+    d_fore = tails[f] - heads[f]
+    x = normal[f] / np.linalg.norm(normal[f])
+    # small rotation about x: d' = d + eps * (x cross d); flexion reduces the angle between
+    # -d_up (elbow -> shoulder) and d_fore, i.e. increases d_fore . (-d_up)
+    if np.dot(np.cross(x, d_fore), -d_up) < 0:
+        return -normal
+    return normal
 
 
 def sample_targets(path=SAMPLE_RIG_PATH) -> dict:

@@ -105,7 +105,7 @@ def main():
     wv = np.take_along_axis(W, order, axis=1)
     wv /= wv.sum(axis=1, keepdims=True)
 
-    landmarks = pick_landmarks(verts, heads, tails, W)
+    landmarks = pick_landmarks(verts, heads, tails, W, planes)
 
     # macro targets, restricted to body verts, metres in Blender axes
     tz = np.load(os.path.join(SRC, "targets_macro.npz"), allow_pickle=True)
@@ -136,8 +136,11 @@ def main():
         print("  %-14s %6d  %s" % (k, v, np.round(verts[v], 3)))
 
 
-def pick_landmarks(V, heads, tails, W):
-    """Geometric rules on the rest mesh; left side picked, right side mirrored (x -> -x)."""
+def pick_landmarks(V, heads, tails, W, planes):
+    """Geometric rules on the rest mesh; left side picked, right side mirrored (x -> -x).
+
+    Checked by eye in the 4-side renders of ``tests/blender/test_sample_rig.py`` (artifacts/).
+    """
     B = {n: i for i, n in enumerate(KEEP)}
     dom = np.argmax(W, axis=1)
     tree = cKDTree(V)
@@ -167,7 +170,11 @@ def pick_landmarks(V, heads, tails, W):
     L["ear_l"] = extreme(head & (np.abs(V[:, 2] - ear_z) < 0.02) & (np.abs(V[:, 1] - j("head")[1]) < 0.03), [1, 0, 0])
     neck_base = j("neck01")
     front = (np.abs(V[:, 0]) < 0.006)
-    L["jugular_notch"] = nearest(neck_base + [0, -0.06, 0.0], front & (V[:, 1] < neck_base[1]))
+    # suprasternal notch: front midline where the chest meets the neck, ~3 cm above the
+    # sternoclavicular joints (the clavicle heads)
+    notch_z = j("clavicle.L")[2] + 0.03
+    cand = (np.abs(V[:, 0]) < 1e-4) & (V[:, 1] < neck_base[1]) & (np.abs(V[:, 2] - notch_z) < 0.008)
+    L["jugular_notch"] = extreme(cand, [0, -1, 0])
     L["c7"] = extreme(front & (V[:, 1] > neck_base[1]) & (np.abs(V[:, 2] - neck_base[2]) < 0.03), [0, 1, 0])
     # shoulder: acromion, top of the shoulder above the upper-arm head
     sh = j("upperarm01.L")
@@ -178,7 +185,15 @@ def pick_landmarks(V, heads, tails, W):
     arm_dir /= np.linalg.norm(arm_dir)
     out_dir = np.cross(arm_dir, [0, 1, 0])
     out_dir *= np.sign(out_dir[0]) if out_dir[0] != 0 else 1
-    L["elbow_l"] = extreme(np.abs((V - el) @ arm_dir) < 0.01, out_dir, near=el, radius=0.08)
+    # lateral epicondyle: on the elbow's flexion axis (normal of the forearm's rotation plane),
+    # lateral of the joint
+    P = planes[B["lowerarm01.L"]]
+    hinge = np.cross(P[1] - P[0], P[2] - P[0])
+    hinge /= np.linalg.norm(hinge)
+    hinge *= np.sign(hinge[0])
+    rel = V - el
+    off_axis = np.linalg.norm(rel - np.outer(rel @ hinge, hinge), axis=1)
+    L["elbow_l"] = extreme((off_axis < 0.012) & (rel @ hinge > 0), hinge, near=el, radius=0.08)
     wr = j("wrist.L")
     fa_dir = wr - el
     fa_dir /= np.linalg.norm(fa_dir)
@@ -194,13 +209,17 @@ def pick_landmarks(V, heads, tails, W):
     chest = on_part(["spine01", "spine02", "clavicle.L"]) & (V[:, 0] > 0.05)
     nip_z = j("spine01")[2] - 0.06
     L["nipple_l"] = extreme(chest & (np.abs(V[:, 2] - nip_z) < 0.05) & (V[:, 0] < 0.14), [0, -1, 0])
-    belly = front & (V[:, 1] < j("spine04")[1])
-    L["navel"] = nearest(np.array([0, V[belly, 1].min(), j("spine04")[2] + 0.02]), front & (V[:, 1] < 0))
+    # navel: the dent of the front midline profile (most posterior point) between the hips'
+    # top (spine04 head) and the lower ribs (spine02 head)
+    belly = front & (V[:, 1] < j("spine04")[1] - 0.08) & (V[:, 2] > j("spine04")[2] + 0.015) \
+        & (V[:, 2] < j("spine02")[2] - 0.03)
+    L["navel"] = extreme(belly, [0, 1, 0])
     back = front & (V[:, 1] > 0)
     L["sacrum"] = nearest(np.array([0, V[back, 1].max(), j("spine05")[2] - 0.04]), back)
     hip = j("upperleg01.L")
     L["hip_l"] = extreme(np.abs(V[:, 2] - (hip[2] - 0.02)) < 0.015, [1, 0, 0], near=hip, radius=0.25)
-    L["crotch"] = extreme(front & (V[:, 2] < hip[2]) & (V[:, 2] > hip[2] - 0.25) & (np.abs(V[:, 1] - hip[1]) < 0.06), [0, 0, 1])
+    # crotch: the lowest point of the midline (the legs are off the midline)
+    L["crotch"] = extreme(front & (V[:, 2] < hip[2]), [0, 0, -1])
     kn = j("lowerleg01.L")
     L["knee_l"] = extreme(np.abs(V[:, 2] - kn[2]) < 0.01, [0, -1, 0], near=kn, radius=0.1)
     an = j("foot.L")
