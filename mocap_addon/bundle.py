@@ -3,7 +3,13 @@
 ``scipy.optimize.least_squares`` (trust-region reflective) on the pixel residuals with an analytic,
 sparse Jacobian (``jac`` returns a ``scipy.sparse`` matrix; its pattern is ``jac_sparsity``).
 Parameters per camera: a rotation increment ``w`` (axis-angle, ``R = exp(w) R0``), the translation
-``t`` and, for views whose focal length is unknown, ``f`` (fx = fy); then every 3D point.
+``t`` and, for views whose focal length is unknown, a zoom-dolly ``rho``: ``f = f0 e^rho`` while the
+camera moves along its axis by ``(e^rho - 1) d0`` (``d0`` the start depth of the points' centroid),
+which decouples the focal length from the badly conditioned focal/distance direction; then
+every 3D point.
+
+
+
 
 Gauge: the 7-DOF similarity of the world is left free (the solver's trust region keeps the step
 bounded in the null space); callers fix it afterwards (metric scale + alignment, as
@@ -22,7 +28,7 @@ __all__ = ["bundle_adjust"]
 
 
 def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prior_f=None, prior_sigma_log=0.05,
-                  loss="linear", f_scale=2.0, max_nfev=50, xtol=1e-10, ftol=1e-10):
+                  f_bounds=None, loss="linear", f_scale=2.0, max_nfev=100, xtol=1e-8, ftol=1e-9):
     """Refine cameras and points on the reprojection error.
 
     Parameters
@@ -33,6 +39,7 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
     free_focal : (V,) bool, views whose focal length is refined (default none).
     fix_cameras : (V,) bool, cameras kept fixed (default none).
     prior_f : (V,) focal prior in px (NaN = none), with ``prior_sigma_log`` (relative width).
+    f_bounds : (V, 2) float, optional focal bounds in px (box constraints of the solver).
     loss, f_scale : robust loss of ``least_squares`` (default plain least squares).
 
     Returns
@@ -52,6 +59,7 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
     pri = np.zeros(V, bool) if prior_f is None else (np.isfinite(prior_f) & ff)
     prior_f = np.where(pri, prior_f if prior_f is not None else 1.0, 1.0)
 
+    d0 = np.einsum("vj,vj->v", R0[:, 2], np.broadcast_to(P0.mean(0), (V, 3))) + t0[:, 2]   # centroid depth
     # parameter layout
     cam_par = np.where(fc, 0, 6 + ff.astype(int))
     cam_off = np.concatenate([[0], np.cumsum(cam_par)])
@@ -64,8 +72,10 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
             o = cam_off[j]
             Rn[j] = so3_exp(x[o:o + 3]) @ R0[j]
             tn[j] = t0[j] + x[o + 3:o + 6]
-            if ff[j]:
-                Kn[j, 0, 0] = Kn[j, 1, 1] = K0[j, 0, 0] + x[o + 6]
+            if ff[j]:   # zoom-dolly: f = f0 e^rho, and the camera moves along its axis to keep the scale
+                e = np.exp(x[o + 6])
+                Kn[j, 0, 0] = Kn[j, 1, 1] = K0[j, 0, 0] * e
+                tn[j, 2] += (e - 1.0) * d0[j]
         Pn = P0 + x[n_cam:].reshape(N, 3)
         return Rn, tn, Kn, Pn
 
@@ -129,17 +139,26 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
                 elif c < 6:
                     blocks.append(dP[has, k, c - 3])
                 else:
-                    blocks.append(xy[has, k])
+                    vh = vi[has]
+                    blocks.append(xy[has, k] * f[has] + d0[vh] * Kn[vh, 0, 0] / K0[vh, 0, 0] * dP[has, k, 2])
             for c in range(3):
                 blocks.append(Jp[:, k, c])
         data = np.concatenate(blocks)
         if pri.any():
-            data = np.concatenate([data, 1.0 / (Kn[pri, 0, 0] * prior_sigma_log)])
+            data = np.concatenate([data, np.full(int(pri.sum()), 1.0 / prior_sigma_log)])
         del vals
-        return csr_matrix((data[order], (rows_all, cols_all)), shape=(n_res, n_par))
+        J = csr_matrix((data[order], (rows_all, cols_all)), shape=(n_res, n_par))
+        return J.toarray() if dense else J
 
     x0 = np.zeros(n_par)
-    sol = least_squares(fun, x0, jac=jac, method="trf", tr_solver="lsmr", x_scale="jac", loss=loss,
+    dense = False               # (the dense exact solver was slower here; LSMR on the sparse Jacobian)
+    lb, ub = np.full(n_par, -np.inf), np.full(n_par, np.inf)
+    if f_bounds is not None and ff.any():
+        jf = np.flatnonzero(ff)
+        lb[cam_off[jf] + 6] = np.minimum(np.log(f_bounds[jf, 0] / K0[jf, 0, 0]), -1e-6)
+        ub[cam_off[jf] + 6] = np.maximum(np.log(f_bounds[jf, 1] / K0[jf, 0, 0]), 1e-6)
+    sol = least_squares(fun, x0, jac=jac, bounds=(lb, ub), method="trf",
+                        tr_solver="exact" if dense else "lsmr", x_scale="jac", loss=loss,
                         f_scale=f_scale, max_nfev=max_nfev, xtol=xtol, ftol=ftol)
     Rn, tn, Kn, Pn = unpack(sol.x)
     r = fun(sol.x)[:2 * M].reshape(M, 2)

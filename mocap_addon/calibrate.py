@@ -28,7 +28,7 @@ import numpy as np
 
 from .camera import Camera, make_K
 from .errors import MocapError, MocapWarning
-from .posit import check_configuration, estimate_focal, posit_batch, refine_pose, reprojection_residuals
+from .posit import check_configuration, estimate_focal_batch, posit_batch, refine_pose, reprojection_residuals
 from .triangulate import triangulate_rays
 
 __all__ = ["View", "CalibrationResult", "calibrate", "landmark_height", "similarity_fit", "MIN_LANDMARKS"]
@@ -203,7 +203,7 @@ def _validate(views, model_points):
 # ---------------------------------------------------------------------------- the loop
 def calibrate(views, model_points, subject_height_m=None, model_height_m=None, bundle=False,
               max_iter=100, tol=1e-4, patience=3, weights="pixel", polish=True, fail_px=50.0,
-              bundle_kwargs=None):
+              bundle_kwargs=None, loop_focal=False):
     """Calibrate the cameras and reconstruct the landmarks (thesis ch. 4, setups 1-3).
 
     Parameters
@@ -218,6 +218,9 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         ``patience`` iterations, or the cap).
     weights : ``'pixel'`` (rays weighted by (f/depth)^2) or ``None`` (the thesis's unit weights).
     polish : bool, Gauss-Newton polish after POSIT (False = the thesis's plain POSIT).
+    loop_focal : bool, also refine unknown focal lengths inside the loop after it converged with
+        the initial ones (coordinate descent; slow and weak). By default they are held in the loop
+        and freed in the final joint least squares, which then always runs for unknown focals.
     fail_px : float, a best iterate whose mean error exceeds this raises :class:`MocapError`.
 
     Returns
@@ -291,13 +294,13 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     else:
         for j, v in enumerate(views):
             check_configuration(G0[mask[j]], v.name, [n for n, m in zip(L, mask[j]) if m])
-        for j in np.flatnonzero(free_focal):
-            v = views[j]
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", MocapWarning)   # judged at the end, on the solved points
-                f, _, _, inf = estimate_focal(G0[mask[j]], pix[j, mask[j]], v.size, v.principal_point, v.name,
-                                              prior_mm=v.focal_mm, sensor_width_mm=v.sensor_width_mm)
-            K[j] = make_K(f, v.size, v.principal_point)
+        jf = np.flatnonzero(free_focal)
+        if len(jf):
+            obj0 = np.broadcast_to(G0, (V, N, 3))[jf]
+            f0, _, _, _ = estimate_focal_batch(obj0, pix[jf], mask[jf], [views[j].size for j in jf],
+                                               [views[j].principal_point for j in jf], prior_f=prior[jf])
+            for j, f in zip(jf, f0):
+                K[j] = make_K(float(f), views[j].size, views[j].principal_point)
         R = t = None
         P = G0.copy()
     timings["init"] = time.perf_counter() - t0
@@ -315,12 +318,19 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         history.append({"iter": 0, "mean_px": err, "rot_change_deg": 0.0, "pos_change_m": 0.0})
         best = (err, 0, R.copy(), t.copy(), K.copy(), P.copy())
         stop = "cameras given: one triangulation"
+    # unknown focal lengths: first converge with the initial focal lengths held, then free them
+    # (freeing them from the generic model's points lets the focal/depth pairs slide off to the
+    # orthographic limit); bounded to a 3-120 deg field of view
+    loop_free = np.zeros(V, bool)
+    fb = np.array([[(v.size[0] / 2) / np.tan(np.radians(60)), (v.size[0] / 2) / np.tan(np.radians(1.5))]
+                   for v in views])
+    phase = 1
     for it in range(1, n_loop + 1):
         obj = np.broadcast_to(P, (V, N, 3))
         Rn, tn, _ = posit_batch(obj, pix, mask, K, tol=1e-6 if polish else 1e-8)
-        if polish or free_focal.any():
-            Rn, tn, K, _ = refine_pose(obj, pix, mask, K, Rn, tn, free_focal=free_focal, n_iter=3 if polish else 2,
-                                       prior_f=prior, prior_sigma_log=0.05)
+        if polish or loop_free.any():
+            Rn, tn, K, _ = refine_pose(obj, pix, mask, K, Rn, tn, free_focal=loop_free, n_iter=3 if polish else 2,
+                                       prior_f=prior, prior_sigma_log=0.05, f_bounds=fb)
         Pn = _triangulate(Rn, tn, K, pix, mask, weights, ref=P.mean(0))
         bad = ~np.all(np.isfinite(Pn), 1)
         if bad.any():
@@ -339,12 +349,14 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         else:
             drot = dpos = float("nan")
         R, t, P = Rn, tn, Pn
-        history.append({"iter": it, "mean_px": err, "rot_change_deg": drot, "pos_change_m": dpos})
+        history.append({"iter": it, "mean_px": err, "rot_change_deg": drot, "pos_change_m": dpos, "phase": phase})
         if best is None or err < best[0]:
             best = (err, it, R.copy(), t.copy(), K.copy(), P.copy())
         if prev_err is not None and (abs(prev_err - err) / max(prev_err, 1e-12) < tol or abs(prev_err - err) < 1e-7):
             calm += 1
-            if calm >= patience:
+            if calm >= patience and phase == 1 and free_focal.any() and loop_focal:
+                phase, loop_free, calm = 2, free_focal.copy(), 0
+            elif calm >= patience:
                 stop = f"relative change of the mean reprojection error < {tol:g} for {patience} iterations"
                 converged = True
                 break
@@ -358,13 +370,17 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
                     f"kept its best iterate (#{best_it}, {err:.2f} px)")
 
     loop_info = {}
-    if bundle and setup != 1:
+    auto_bundle = bool(free_focal.any() and not bundle and setup != 1)
+    if auto_bundle:
+        warn.append("focal lengths were estimated: the joint least squares over poses, focal lengths and points "
+                    "(bundle adjustment) ran after the loop, since the alternation alone does not pin them down")
+    if (bundle or auto_bundle) and setup != 1:
         from .bundle import bundle_adjust
 
         loop_info = {"mean_error_px": err, "iterations": len(history), "cameras": (R.copy(), t.copy(), K.copy()),
                      "points": P.copy()}
         t0 = time.perf_counter()
-        R, t, K, P, binfo = bundle_adjust(R, t, K, P, pix, mask, free_focal=free_focal, prior_f=prior,
+        R, t, K, P, binfo = bundle_adjust(R, t, K, P, pix, mask, free_focal=free_focal, prior_f=prior, f_bounds=fb,
                                           **(bundle_kwargs or {}))
         timings["bundle"] = time.perf_counter() - t0
         if not binfo["success"]:
@@ -425,7 +441,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     timings["total"] = time.perf_counter() - t_start
     given = {"setup": setup, "cameras_fixed": bool(fixed.all()), "cameras_initial": bool(init.all() and not fixed.all()),
              "focal_given": {v.name: bool(g) for v, g in zip(views, focal_given)},
-             "subject_height_m": subject_height_m, "bundle_adjustment": bool(bundle and setup != 1)}
+             "subject_height_m": subject_height_m, "bundle_adjustment": bool((bundle or auto_bundle) and setup != 1)}
     if loop_info:
         Rl, tl, Kl = loop_info.pop("cameras")
         loop_info["raw"] = (Rl, tl, Kl, loop_info.pop("points"))

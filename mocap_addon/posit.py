@@ -25,7 +25,7 @@ from .camera import make_K
 from .errors import MocapError, MocapWarning
 
 __all__ = ["check_configuration", "posit", "posit_batch", "refine_pose", "reprojection_residuals",
-           "estimate_focal", "so3_exp"]
+           "estimate_focal", "estimate_focal_batch", "so3_exp"]
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -164,7 +164,8 @@ def reprojection_residuals(obj, img, mask, K, R, t):
     return (uv - img) * np.asarray(mask)[..., None]
 
 
-def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None, prior_sigma_log=None):
+def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None, prior_sigma_log=None,
+                f_bounds=None):
     """Damped Gauss-Newton polish of poses (and focal lengths) on the reprojection error.
 
     Parameters
@@ -175,6 +176,7 @@ def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None
     n_iter : int Gauss-Newton iterations.
     prior_f : (V,) float, optional focal prior in pixels (NaN = none); with ``prior_sigma_log``
         it adds the residual ``(log f - log prior_f) / prior_sigma_log`` (in units of 1 px).
+    f_bounds : (V, 2) float, optional [min, max] focal length in pixels for free focal lengths.
 
     Returns
     -------
@@ -242,6 +244,8 @@ def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None
             tn = t + d[:, 3:6]
             Kn = K.copy()
             Kn[:, 0, 0] = K[:, 0, 0] + d[:, 6] * ff
+            if f_bounds is not None:
+                Kn[:, 0, 0] = np.clip(Kn[:, 0, 0], f_bounds[:, 0], f_bounds[:, 1])
             Kn[:, 1, 1] = Kn[:, 0, 0]
             cn = cost(Rn, tn, Kn)
             ok = (cn <= c0) & ~accepted & (Kn[:, 0, 0] > 1.0)
@@ -338,7 +342,8 @@ def estimate_focal(obj, img, size, principal_point=None, view="", names=None, fo
     m = np.ones((1, len(obj)), bool)
     pf = None if prior_px is None else np.array([prior_px])
     R2, t2, K2, info = refine_pose(obj[None], img[None], m, K, R[None], t[None], free_focal=np.array([True]),
-                                   n_iter=10, prior_f=pf, prior_sigma_log=prior_sigma)
+                                   n_iter=10, prior_f=pf, prior_sigma_log=prior_sigma,
+                                   f_bounds=np.array([[f_lo, f_hi]]))
     f2 = float(K2[0, 0, 0])
     rel = float(info["focal_rel_std"][0])
     poor = bool(not np.isfinite(rel) or rel > warn_rel_std or k in (0, n_grid - 1))
@@ -349,3 +354,46 @@ def estimate_focal(obj, img, size, principal_point=None, view="", names=None, fo
     curve = np.stack([np.exp(grid), np.sqrt(np.maximum(vals, 0) / len(obj))], 1)
     return f2, R2[0], t2[0], {"rms": float(info["rms"][0]), "rel_std": rel, "poorly_determined": poor,
                               "curve": curve, "prior_px": prior_px}
+
+
+def estimate_focal_batch(obj, img, mask, sizes, principal_points=None, fov_range_deg=(3.0, 120.0), n_grid=16,
+                         prior_f=None, prior_sigma_log=0.05):
+    """Initial focal lengths of V views at once: a log-spaced grid (one batched POSIT for all
+    views x focal lengths), then a bounded 7-DOF Gauss-Newton polish inside the best grid cell.
+
+    Parameters
+    ----------
+    obj : (V, N, 3), img : (V, N, 2), mask : (V, N) bool — as :func:`posit_batch`.
+    sizes : list of V (w, h); principal_points : list of V (cx, cy) or None.
+    prior_f : (V,) focal prior in px (NaN = none).
+
+    Returns
+    -------
+    focal : (V,) px; R : (V, 3, 3); t : (V, 3); info dict (``rms`` (V,), ``focal_rel_std`` (V,)).
+    """
+    obj, img, mask = np.asarray(obj, float), np.nan_to_num(np.asarray(img, float)), np.asarray(mask, bool)
+    V, N, _ = obj.shape
+    pps = principal_points or [None] * V
+    fov = np.radians(np.asarray(fov_range_deg, float))
+    w = np.array([s[0] for s in sizes], float)
+    f_hi, f_lo = (w / 2) / np.tan(fov[0] / 2), (w / 2) / np.tan(fov[1] / 2)
+    u = np.linspace(0.0, 1.0, n_grid)
+    logf = np.log(f_lo)[:, None] + u[None] * np.log(f_hi / f_lo)[:, None]          # (V, G)
+    Kg = np.stack([make_K(np.exp(logf[j, g]), sizes[j], pps[j]) for j in range(V) for g in range(n_grid)])
+    og = np.repeat(obj, n_grid, 0)
+    ig = np.repeat(img, n_grid, 0)
+    mg = np.repeat(mask, n_grid, 0)
+    Rg, tg, _ = posit_batch(og, ig, mg, Kg)
+    Rg, tg, _, gi = refine_pose(og, ig, mg, Kg, Rg, tg, n_iter=3)
+    cost = (gi["rms"] ** 2).reshape(V, n_grid) * mask.sum(1)[:, None]
+    if prior_f is not None:
+        pf = np.asarray(prior_f, float)
+        cost = cost + np.where(np.isfinite(pf)[:, None], ((logf - np.log(np.where(np.isfinite(pf), pf, 1.0))[:, None])
+                                                          / prior_sigma_log) ** 2, 0.0)
+    k = np.argmin(cost, axis=1)
+    sel = np.arange(V) * n_grid + k
+    lo = np.exp(logf[np.arange(V), np.maximum(k - 1, 0)])
+    hi = np.exp(logf[np.arange(V), np.minimum(k + 1, n_grid - 1)])
+    R, t, K, info = refine_pose(obj, img, mask, Kg[sel], Rg[sel], tg[sel], free_focal=np.ones(V, bool), n_iter=8,
+                                prior_f=prior_f, prior_sigma_log=prior_sigma_log, f_bounds=np.stack([lo, hi], 1))
+    return K[:, 0, 0].copy(), R, t, info
