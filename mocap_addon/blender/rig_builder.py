@@ -153,7 +153,8 @@ def skin_material(name="Mocap Skin"):
     mat = bpy.data.materials.new(name)
     mat.diffuse_color = SKIN_RGBA
     mat.roughness = 0.6
-    mat.use_nodes = True
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True  # always on (and deprecated) from 5.0
     bsdf = next((n for n in mat.node_tree.nodes if n.type == 'BSDF_PRINCIPLED'), None)
     if bsdf is not None:
         bsdf.inputs["Base Color"].default_value = SKIN_RGBA

@@ -85,7 +85,7 @@ _PART_WORDS = (  # (keywords, part or part stem), checked in order on the lower-
     (("head", "jaw", "eye", "ear", "face", "teeth", "tongue", "nose", "lip", "brow", "cheek", "chin",
       "skull", "temple", "forehead"), "head"),
     (("neck",), "neck"),
-    (("hand", "wrist", "palm", "finger", "thumb", "index", "middle", "ring", "pinky", "f_", "metacarpal"), "hand"),
+    (("hand", "wrist", "palm", "finger", "thumb", "index", "middle", "ring", "pinky", "metacarpal"), "hand"),
     (("forearm", "lowerarm", "lower_arm", "elbow", "ulna", "radius"), "forearm"),
     (("toe", "foot", "heel", "ankle", "ball"), "foot"),
     (("thigh", "upleg", "upperleg", "upper_leg", "femur"), "thigh"),
@@ -113,10 +113,21 @@ def bone_side(name: str, x=None):
     return None
 
 
+def _tokens(name):
+    """Lower-case words of a bare bone name (split at separators, digits and camelCase)."""
+    n = re.sub(r"([a-z])([A-Z])", r"\1 \2", bare_name(name))
+    return [t for t in re.split(r"[^A-Za-z]+", n.lower()) if t]
+
+
 def _part_from_name(name, x=None):
     low = bare_name(name).lower()
+    toks = _tokens(name)
     for words, part in _PART_WORDS:
-        if any(w in low for w in words):
+        # head/hand words must start a word ("ear" is inside "forearm", "wrist" inside "twist");
+        # the others may sit inside compounds ("LeftUpLeg", "upperarm01")
+        hit = (any(t.startswith(w) for t in toks for w in words) if part in ("head", "hand")
+               else any(w in low for w in words))
+        if hit:
             if part in ("head", "neck", "torso"):
                 return part
             side = bone_side(name, x)

@@ -175,7 +175,12 @@ def test_resolve_roles_rigify_mixamo_game_engine():
     parts = scene_io.bone_parts_for(names, parents, roles)
     assert parts["mixamorig:LeftHandIndex1"] == "hand_l" and parts["mixamorig:RightToeBase"] == "foot_r"
     assert parts["mixamorig:Head"] == "head" and parts["mixamorig:LeftShoulder"] == "torso"
-    assert parts["mixamorig:RightUpLeg"] == "thigh_r"
+    assert parts["mixamorig:RightUpLeg"] == "thigh_r" and parts["mixamorig:LeftForeArm"] == "forearm_l"
+    more = ["DEF-forearm.L", "DEF-upper_arm.R.001", "LeftEye", "jaw", "DEF-thigh.L", "calf_twist_01_r",
+            "f_index.01.L", "DEF-spine.003", "ORG-shin.R"]
+    parts = scene_io.bone_parts_for(more, np.full(len(more), -1), {})
+    assert [parts[b] for b in more] == ["forearm_l", "upper_arm_r", "head", "head", "thigh_l", "shin_r",
+                                        "hand_l", "torso", "shin_r"]
 
     ge = _chain(["root", "pelvis", "spine_01", "spine_02", "spine_03", "neck_01", "head"])
     for s, x in (("l", 0.2), ("r", -0.2)):
