@@ -27,6 +27,7 @@ from .criterion import LOW_CONFIDENCE_V
 from .errors import MocapError
 from .joints import STAGES, ArmDofs, JointConfig
 from .rig import PARTS
+from .skeleton import skin
 
 
 @dataclass
@@ -124,6 +125,7 @@ class TrackResult:
     frames: list
     warnings: list
     cancelled: bool = False
+    prepose: object = None
 
 
 def _part_id(name):
@@ -152,7 +154,7 @@ class _Objective:
 
 
 def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions | None = None,
-          n_frames: int | None = None) -> Iterator[Progress]:
+          n_frames: int | None = None, textures=None, rigid=True, root_offset=None) -> Iterator[Progress]:
     """Track the arms over a frame sequence.
 
     Parameters
@@ -163,6 +165,11 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     initial_pose : (B, 3, 3) pose at the first frame (pre-positioned, never the truth).
     options : TrackOptions.
     n_frames : total count for progress messages (optional).
+    textures : ``texture.TextureLearner`` or None.  When given, textures are learned on the first
+        frame at ``initial_pose`` and refreshed (at the tracked pose) when the learner says so (7.4);
+        otherwise the renderer's textures must already be set.
+    rigid : bool, skinning used for texture learning (match the renderer's).
+    root_offset : (4, 4) optional world transform of the root bones (static torso placement).
 
     Yields
     ------
@@ -183,6 +190,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
         renderer.set_frame(images)
+        if textures is not None and index == 0:
+            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, force=True)
+            renderer.set_textures(textures.textures)
         # constant-velocity prediction in parameter space
         start = {s: params[s].copy() for s in arms}
         if opt.predict and prev is not None:
@@ -199,7 +209,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             sides = list(arms)
             part_ids = [_part_id(f"{stage}_{s}") for s in sides]
             if len(sides) > 1:
-                V = np.asarray(renderer.occlusion_ratios(pose, part_ids))
+                V = np.asarray(renderer.occlusion_ratios(pose, part_ids, root_offset=root_offset))
                 sides = [sides[i] for i in np.argsort(-V, kind="stable")]
             for s in sides:
                 a = arms[s]
@@ -211,7 +221,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                     masks += [_part_id(f"forearm_{s}"), _part_id(f"hand_{s}")]
                 if stage == "forearm" and opt.hand_in_forearm:
                     masks += [_part_id(f"hand_{s}")]
-                renderer.begin_part(bones, pose, mask_parts=masks)
+                renderer.begin_part(bones, pose, mask_parts=masks, root_offset=root_offset)
                 obj = _Objective(renderer, a, pose, cur[s], free)
                 if free:
                     so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
@@ -231,7 +241,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         params = cur
         torso = None
         if opt.torso_check:
-            renderer.begin_part(torso_bones, pose, mask_parts=[_part_id("torso")])
+            renderer.begin_part(torso_bones, pose, mask_parts=[_part_id("torso")], root_offset=root_offset)
             r = renderer.evaluate(pose[None])
             renderer.end_part()
             torso = float(r.error[0]) if np.isfinite(r.error[0]) else None
@@ -241,6 +251,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 elif torso > opt.torso_warn_factor * torso0 and torso > torso0 + opt.torso_warn_min:
                     fw.append(f"frame {frame}: the criterion over the torso rose from {torso0:.1f} to "
                               f"{torso:.1f}; the tracker assumes a static torso (did the subject move?)")
+        if textures is not None and index > 0 and textures.due(frame):
+            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images)
+            renderer.set_textures(textures.textures)
         fr = FrameResult(frame=int(frame), pose=pose.copy(), params={s: v.copy() for s, v in params.items()},
                          criterion=crit, error=err, visibility=vis,
                          low_confidence={p: v < LOW_CONFIDENCE_V for p, v in vis.items()},

@@ -1,0 +1,395 @@
+"""Bridge for tracking: a take (``jobs.Take``) + the subject .blend -> engine arrays -> keyframes.
+
+:func:`prepare` validates everything before any work starts (views without calibration, a rig
+without the needed bone roles, frames missing or of the wrong size, an empty frame range) and
+returns a :class:`TrackInputs`.  :func:`run` is a generator (one :class:`~mocap_addon.tracker.
+Progress` per frame) that the modal operator, the blocking loop and the batch CLI drive alike; it
+writes keyframes every ``chunk`` frames and once more in a ``finally`` block, so a crash or a cancel
+mid-run loses no frame already tracked.
+
+Frames come from each view's movie (``cv2.VideoCapture``) or numbered image files; cameras from the
+scene's ``mocap_view`` cameras (``cameras.camera_from_blender``) or a view's inline ``camera``.  A
+video that is a uniform downscale of the still scales the camera's K (``Camera.scaled``).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import bpy
+import cv2
+import numpy as np
+
+from ..errors import MocapError
+from ..joints import ArmDofs, JointConfig
+from ..jobs import image_size
+from ..tracker import TrackOptions, track
+from . import cameras as cam_io
+from . import keyframes
+
+SIDES = {"arm_l": "l", "arm_r": "r"}
+
+
+@dataclass
+class TrackInputs:
+    """Everything a tracking run needs, validated.
+
+    Attributes
+    ----------
+    take : jobs.Take.  frames : list of int scene frames.  fps : float (take clock).
+    cameras : list of Camera, one per take view, in video-frame pixels.
+    arm_obj, mesh_obj : the subject armature / mesh.  rig : Rig read from them (roles per take).
+    sides : tuple of "l"/"r".  options : TrackOptions.
+    """
+
+    take: object
+    frames: list
+    fps: float
+    cameras: list
+    arm_obj: object
+    mesh_obj: object
+    rig: object
+    sides: tuple
+    options: TrackOptions
+    warnings: list = field(default_factory=list)
+
+
+# ------------------------------------------------------------------ frames
+class FrameSource:
+    """Reads one view's frames as (H, W, 3) uint8 RGB (converted from cv2's BGR here, once)."""
+
+    def __init__(self, view, fps):
+        self.view, self.fps = view, fps
+        self._cap, self._next = None, None
+
+    def size(self, frame):
+        """(w, h) of the source image for ``frame`` without decoding it (None if missing)."""
+        if self.view.frames:
+            p = self.view.frame_path(frame, self.fps)
+            return image_size(p) if os.path.exists(p) else None
+        cap = self._open()
+        return int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+
+    def count(self):
+        """Number of frames in the movie (None for image sequences)."""
+        if self.view.frames:
+            return None
+        return int(self._open().get(cv2.CAP_PROP_FRAME_COUNT))
+
+    def _open(self):
+        if self._cap is None:
+            if not os.path.exists(self.view.video):
+                raise MocapError(f"view {self.view.name}: video {self.view.video} does not exist")
+            self._cap = cv2.VideoCapture(self.view.video)
+            if not self._cap.isOpened():
+                raise MocapError(f"view {self.view.name}: cannot open video {self.view.video}")
+            self._next = 0
+        return self._cap
+
+    def read(self, frame) -> np.ndarray:
+        if self.view.frames:
+            p = self.view.frame_path(frame, self.fps)
+            img = cv2.imread(p, cv2.IMREAD_COLOR)
+            if img is None:
+                raise MocapError(f"view {self.view.name}: cannot read frame {frame} ({p})")
+            return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        cap = self._open()
+        idx = self.view.source_frame(frame, self.fps)
+        if idx != self._next:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, idx)
+        ok, img = cap.read()
+        if not ok:
+            raise MocapError(f"view {self.view.name}: video {self.view.video} has no frame {idx} "
+                             f"(scene frame {frame})")
+        self._next = idx + 1
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def close(self):
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+def iter_frames(sources, names, frames):
+    """Yield ``(frame, {view name: image})`` for the tracker."""
+    for f in frames:
+        yield f, {n: s.read(f) for n, s in zip(names, sources)}
+
+
+# ------------------------------------------------------------------ validation
+def _subject(scene, take):
+    from .scene_io import _deform_armature
+    arm_obj = None
+    if take.rig:
+        arm_obj = scene.objects.get(take.rig)
+        if arm_obj is None or arm_obj.type != 'ARMATURE':
+            raise MocapError(f"take: rig {take.rig!r} is not an armature in the scene", where="take:rig")
+    else:
+        st = getattr(scene, "mocap", None)
+        arm_obj = getattr(st, "subject_armature", None) if st is not None else None
+        if arm_obj is None:
+            arms = [o for o in scene.objects if o.type == 'ARMATURE' and o.name.endswith("_subject")]
+            if len(arms) != 1:
+                raise MocapError("no subject rig to track: build the model first, or name the armature "
+                                 "with \"rig\" in the take file")
+            arm_obj = arms[0]
+    meshes = [o for o in scene.objects if o.type == 'MESH' and _deform_armature(o) == arm_obj]
+    if not meshes:
+        raise MocapError(f"armature {arm_obj.name!r} deforms no mesh; the tracker needs the subject's skin")
+    return arm_obj, max(meshes, key=lambda o: len(o.data.vertices))
+
+
+def prepare(take, scene=None, options: TrackOptions | None = None, fps=None) -> TrackInputs:
+    """Validate a take against the scene and gather the inputs (no tracking work yet).
+
+    Raises
+    ------
+    MocapError naming the view / role / frame that is wrong.
+    """
+    from .scene_io import rig_from_objects
+    scene = scene or bpy.context.scene
+    if take.frame_end < take.frame_start:
+        raise MocapError(f"take: frame range {take.frame_start}..{take.frame_end} is empty", where="take:frame_end")
+    fps = float(fps or take.fps or scene.render.fps / scene.render.fps_base)
+    arm_obj, mesh_obj = _subject(scene, take)
+    rig = rig_from_objects(arm_obj, mesh_obj)
+    for role, bones in (take.bones or {}).items():
+        bones = [bones] if isinstance(bones, str) else list(bones)
+        for b in bones:
+            if b not in rig.bone_names:
+                raise MocapError(f"take: bones.{role}: armature {arm_obj.name!r} has no bone {b!r}",
+                                 where=f"take:bones.{role}")
+        rig.roles[role] = bones
+    sides = tuple(SIDES[g] for g in take.track if g in SIDES)
+    if not sides:
+        raise MocapError(f"take: track {take.track} names no arm; this version tracks arm_l / arm_r")
+    opt = options or TrackOptions()
+    opt.arms = sides
+    if take.limits or take.fixed:
+        opt.dofs = JointConfig.from_take(take.limits, take.fixed)
+    for s in sides:
+        for role in (f"upper_arm_{s}", f"forearm_{s}"):
+            if not rig.roles.get(role):
+                raise MocapError(f"rig {arm_obj.name!r} has no bone mapped to role {role!r}: map it in the "
+                                 f"Model panel's bone roles or with \"bones\": {{\"{role}\": \"<bone name>\"}} "
+                                 f"in the take file", where=f"roles.{role}")
+        ArmDofs(rig, s, opt.dofs)
+    # cameras
+    scene_cams = cam_io.view_cameras(scene)
+    take.require_views(scene_cams)
+    cams = []
+    frames = list(range(take.frame_start, take.frame_end + 1))
+    for v in take.views:
+        src = FrameSource(v, fps)
+        first = src.size(frames[0])
+        if first is None:
+            raise MocapError(f"view {v.name}: frame {frames[0]} is missing ({v.frame_path(frames[0], fps)})")
+        if v.camera is not None:
+            cam = v.camera.to_camera(first, name=v.name)
+        else:
+            obj = scene_cams[v.name]
+            cam = cam_io.camera_from_blender(obj, scene=scene)
+            cam = cam.copy(name=v.name) if cam.name != v.name else cam
+        s = v.scale or (first[0] / cam.size[0])
+        if abs(cam.size[0] * s - first[0]) > 0.5 or abs(cam.size[1] * s - first[1]) > 0.5:
+            raise MocapError(f"view {v.name}: frames are {first[0]}x{first[1]} but the calibrated camera is "
+                             f"{cam.size[0]}x{cam.size[1]}" + (f" x scale {v.scale}" if v.scale else "")
+                             + "; a video must be a uniform scale of its still (set \"scale\")")
+        if abs(s - 1) > 1e-9:
+            cam = cam.scaled(s)
+        cams.append(cam)
+        # every frame present, same size
+        if v.frames:
+            for f in frames:
+                sz = src.size(f)
+                if sz is None:
+                    raise MocapError(f"view {v.name}: frame {f} is missing ({v.frame_path(f, fps)})")
+                if tuple(sz) != tuple(first):
+                    raise MocapError(f"view {v.name}: frame {f} is {sz[0]}x{sz[1]}, the others {first[0]}x{first[1]}")
+        else:
+            n = src.count()
+            last = v.source_frame(frames[-1], fps)
+            if n and last >= n:
+                raise MocapError(f"view {v.name}: video has {n} frames; frame {frames[-1]} needs index {last}")
+            src.close()
+    if take.initial_pose == "prepose" and not any(v.landmarks for v in take.views):
+        raise MocapError("take: no view has first-frame \"landmarks\" for pre-positioning; mark shoulders, "
+                         "elbows and wrists on frame_start, or set \"initial_pose\": \"scene\"")
+    return TrackInputs(take=take, frames=frames, fps=fps, cameras=cams, arm_obj=arm_obj, mesh_obj=mesh_obj,
+                       rig=rig, sides=sides, options=opt)
+
+
+# ------------------------------------------------------------------ run
+def scene_pose(arm_obj, rig) -> np.ndarray:
+    """(B, 3, 3) the armature's current local rotations (``matrix_basis``) in rig bone order."""
+    P = np.repeat(np.eye(3)[None], rig.n_bones, axis=0)
+    for b, name in enumerate(rig.bone_names):
+        pb = arm_obj.pose.bones.get(name)
+        if pb is not None:
+            P[b] = np.array(pb.matrix_basis.to_3x3())
+    return P
+
+
+def initial_pose(inputs: TrackInputs, images=None):
+    """Starting pose at ``frame_start``: pre-positioned from the take's landmarks, or the scene's."""
+    scene = bpy.context.scene
+    scene.frame_set(inputs.frames[0])
+    pose0 = scene_pose(inputs.arm_obj, inputs.rig)
+    if inputs.take.initial_pose == "scene":
+        return pose0, None
+    from ..prepose import prepose
+    lms = {v.name: v.landmarks for v in inputs.take.views if v.landmarks}
+    res = prepose(inputs.rig, inputs.cameras, lms, pose0, inputs.sides, inputs.options.dofs)
+    return res.pose, res
+
+
+def make_renderer(inputs: TrackInputs):
+    """The GPU renderer (``gpu_render.GPUPartRenderer``) for the subject and the tracking cameras."""
+    from .gpu_render import GPUPartRenderer
+    return GPUPartRenderer(inputs.rig, inputs.cameras, rigid=True)
+
+
+def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=10, keyer=None):
+    """Track and key, as a generator of Progress; returns the :class:`~mocap_addon.tracker.TrackResult`.
+
+    Parameters
+    ----------
+    inputs : from :func:`prepare`.
+    renderer : PartRenderer (default :func:`make_renderer`).
+    chunk : keyframes are written every ``chunk`` frames (and at the end / on error / on close).
+    texture_every : refresh the textures every N frames (thesis 7.4).
+    keyer : callable(list of FrameResult) writing keys (default: keys on ``inputs.arm_obj``).
+    """
+    from ..texture import TextureLearner
+    rig = inputs.rig
+    renderer = renderer or make_renderer(inputs)
+    names = [c.name for c in inputs.cameras]
+    sources = [FrameSource(v, inputs.fps) for v in inputs.take.views]
+    pose0, pre = initial_pose(inputs)
+    learner = TextureLearner(inputs.cameras, rig.faces, rig.vertex_parts(), every=texture_every)
+    keyer = keyer or (lambda frs: write_results(inputs.arm_obj, rig, frs, inputs.sides))
+    pending = []
+    gen = track(renderer, rig, iter_frames(sources, names, inputs.frames), pose0, inputs.options,
+                n_frames=len(inputs.frames), textures=learner, rigid=True)
+    result = None
+    try:
+        while True:
+            try:
+                p = next(gen)
+            except StopIteration as stop:
+                result = stop.value
+                break
+            pending.append(p.result)
+            if len(pending) >= chunk:
+                keyer(pending)
+                pending = []
+            yield p
+    finally:
+        if pending:
+            keyer(pending)
+        gen.close()
+        for s in sources:
+            s.close()
+    if result is not None:
+        result.prepose = pre
+    return result
+
+
+def write_results(arm_obj, rig, frame_results, sides):
+    """Key the tracked arm bones and the per-part criterion curves for a list of FrameResult."""
+    if not frame_results:
+        return
+    bones = {}
+    for s in sides:
+        a = ArmDofs(rig, s)
+        bones.update({b: rig.bone_names[b] for b in a.bones})
+    frames = [fr.frame for fr in frame_results]
+    poses = np.array([fr.pose for fr in frame_results])
+    props = {}
+    for part in frame_results[0].criterion:
+        props[part] = [fr.criterion.get(part, np.nan) for fr in frame_results]
+    keyframes.write_pose_keys(arm_obj, frames, poses, bones, props=props)
+
+
+# ------------------------------------------------------------------ report + one-call entry
+METHOD_NAMES = {"anneal": "sa", "sa": "sa", "nelder-mead": "nm", "nm": "nm", "cmaes": "cmaes"}
+
+
+def report(inputs: TrackInputs, result, seconds=None) -> dict:
+    """report.json section for a tracking run: per-frame criterion, visibility, flags, joint angles
+    (ARCHITECTURE.md section 5 definitions, degrees), evaluations and timings, warnings."""
+    from ..angles import arm_angles
+    frames = []
+    for fr in result.frames:
+        frames.append({
+            "frame": fr.frame,
+            "criterion": {k: round(float(v), 4) for k, v in fr.criterion.items()},
+            "error": {k: (None if not np.isfinite(v) else round(float(v), 4)) for k, v in fr.error.items()},
+            "visibility": {k: round(float(v), 4) for k, v in fr.visibility.items()},
+            "low_confidence": [k for k, v in fr.low_confidence.items() if v],
+            "torso_criterion": fr.torso_criterion,
+            "angles_deg": {s: {k: round(v, 3) for k, v in arm_angles(inputs.rig, fr.pose, s).items()}
+                           for s in inputs.sides},
+            "evaluations": fr.n_evals, "renderer_passes": fr.n_calls, "seconds": round(fr.seconds, 4)})
+    n = max(len(result.frames), 1)
+    out = {"tracking": {
+        "method": inputs.options.search.method, "max_evals_per_part": inputs.options.search.max_evals,
+        "arms": list(inputs.sides), "views": [c.name for c in inputs.cameras],
+        "frame_start": inputs.frames[0], "frame_end": inputs.frames[-1], "frames_tracked": len(result.frames),
+        "cancelled": bool(result.cancelled), "static_torso_assumed": True,
+        "initial_pose": inputs.take.initial_pose,
+        "evaluations_per_frame": sum(f.n_evals for f in result.frames) / n,
+        "seconds_per_frame": sum(f.seconds for f in result.frames) / n,
+        "frames": frames}, "warnings": list(inputs.warnings) + list(result.warnings)}
+    if result.prepose is not None:
+        pr = result.prepose
+        out["tracking"]["prepose"] = {"rms_px": pr.rms_px, "per_landmark_px": pr.per_landmark_px,
+                                      "torso_px": pr.torso_px, "landmarks": pr.used}
+    if seconds is not None:
+        out["tracking"]["seconds"] = seconds
+    return out
+
+
+def track_in_scene(scene, take, method=None, frame_range=None, apply_to_generic=False, progress=None,
+                   options: TrackOptions | None = None, renderer=None) -> dict:
+    """Blocking tracking run (batch CLI): validate, pre-position, track, key; returns the report dict.
+
+    Parameters
+    ----------
+    scene : bpy Scene holding the subject rig and the ``mocap_view`` cameras.
+    take : jobs.Take.  method : "anneal" | "nelder-mead" | "cmaes" (or sa/nm), default the options'.
+    frame_range : (start, end) overriding the take's.  apply_to_generic : also key the generic rig
+        (same local rotations on bones of the same names).  progress : callable(str) per frame.
+    """
+    import time
+    opt = options or TrackOptions()
+    if method:
+        if method not in METHOD_NAMES:
+            raise MocapError(f"--method {method!r}: use anneal, nelder-mead or cmaes")
+        opt.search.method = METHOD_NAMES[method]
+    if frame_range:
+        take.frame_start, take.frame_end = int(frame_range[0]), int(frame_range[1])
+    inputs = prepare(take, scene, opt)
+    generic = None
+    if apply_to_generic:
+        st = getattr(scene, "mocap", None)
+        generic = getattr(st, "armature", None) if st is not None else None
+        if generic is None:
+            raise MocapError("--apply-to-generic: the scene names no generic rig (Model panel)")
+
+    def keyer(frs):
+        write_results(inputs.arm_obj, inputs.rig, frs, inputs.sides)
+        if generic is not None:
+            write_results(generic, inputs.rig, frs, inputs.sides)
+
+    t0 = time.perf_counter()
+    gen = run(inputs, renderer=renderer, keyer=keyer)
+    while True:
+        try:
+            p = next(gen)
+        except StopIteration as stop:
+            result = stop.value
+            break
+        if progress:
+            progress(f"[{p.index + 1}/{len(inputs.frames)}] {p.message}")
+    return report(inputs, result, time.perf_counter() - t0)
