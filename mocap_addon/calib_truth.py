@@ -181,13 +181,16 @@ def visible(verts, faces, origin, points, skip_vertices=None, tol=0.01, chunk=8)
 
 
 def make_truth(sigma=0.0, seed=0, layout="thesis", arm_deg=40.0, step=True, yaw_deg=20.0,
-               location=(0.4, -0.3, 0.0), generic=None, cameras=None):
+               location=(0.4, -0.3, 0.0), generic=None, cameras=None, preset=None):
     """Ground truth + noisy clicks (see module docstring).
 
     Parameters
     ----------
     sigma : float click noise (px per axis, Gaussian, seeded by ``seed``).
-    layout : ``'thesis'`` (Table 4.2/4.3 geometry, long lenses) or ``'wide'`` (>= 40 deg FOV).
+    layout : ``'thesis'`` (Table 4.2/4.3 geometry, long lenses), ``'camrigs'`` (the synthetic
+        ground-truth module's ``camrigs.thesis_layout``, seeded) or ``'wide'`` (>= 40 deg FOV).
+    preset : str, optional — build the subject with ``subject.make_subject(generic, preset)``
+        (e.g. ``'big_man'``) instead of :func:`make_subject_rig`.
     cameras : dict view -> Camera, optional, overrides the layout.
 
     Returns
@@ -195,7 +198,12 @@ def make_truth(sigma=0.0, seed=0, layout="thesis", arm_deg=40.0, step=True, yaw_
     :class:`Truth`
     """
     g = load_sample_rig() if generic is None else generic
-    subj = make_subject_rig(g)
+    if preset is not None:
+        from .subject import make_subject
+
+        subj, _ = make_subject(g, preset, seed=seed)
+    else:
+        subj = make_subject_rig(g)
     pose = stance_pose(subj, arm_deg, step)
     R0 = axis_angle([0, 0, 1], np.radians(yaw_deg))
     M = np.eye(4)
@@ -210,7 +218,14 @@ def make_truth(sigma=0.0, seed=0, layout="thesis", arm_deg=40.0, step=True, yaw_
     target = P.mean(0)
     height = float(verts[:, 2].max() - verts[:, 2].min())
     if cameras is None:
-        cameras = thesis_cameras(target, height) if layout == "thesis" else wide_cameras(target, subject_height=height)
+        if layout == "camrigs":
+            from .camrigs import thesis_layout
+
+            cameras = {c.name: c for c in thesis_layout(subject_height=height, seed=seed, center=target)}
+        elif layout == "thesis":
+            cameras = thesis_cameras(target, height)
+        else:
+            cameras = wide_cameras(target, subject_height=height)
     rng = np.random.default_rng(seed)
     obs, clean = {}, {}
     for vn, cam in cameras.items():
