@@ -203,7 +203,7 @@ def subtree(bone_parents, bones) -> np.ndarray:
     return inside
 
 
-def batched_skinning(rig, pose, poses, moving, root_offset=None) -> np.ndarray:
+def batched_skinning(rig, pose, poses, moving, root_offset=None, G0=None, inv_rest=None) -> np.ndarray:
     """Skinning matrices of the moving bones for ``K`` hypotheses, vectorised over ``K``.
 
     Parameters
@@ -213,6 +213,8 @@ def batched_skinning(rig, pose, poses, moving, root_offset=None) -> np.ndarray:
     poses : (K, B, 3, 3) hypotheses.
     moving : (B,) bool from :func:`subtree`.
     root_offset : (4, 4) optional.
+    G0, inv_rest : (B, 4, 4) optional caches of ``forward_kinematics(rig, pose, root_offset)`` and
+        ``inv(rest_matrices(rig))`` (saves their cost when called per evaluation).
 
     Returns
     -------
@@ -223,8 +225,8 @@ def batched_skinning(rig, pose, poses, moving, root_offset=None) -> np.ndarray:
     poses = np.asarray(poses, dtype=np.float64)
     K, B = poses.shape[:2]
     rest = rest_matrices(rig)
-    inv_rest = np.linalg.inv(rest)
-    G0 = forward_kinematics(rig, pose, root_offset)
+    inv_rest = np.linalg.inv(rest) if inv_rest is None else inv_rest
+    G0 = forward_kinematics(rig, pose, root_offset) if G0 is None else G0
     G = np.broadcast_to(G0, (K, B, 4, 4)).copy()
     L = np.zeros((K, 4, 4))
     L[:, 3, 3] = 1.0

@@ -29,7 +29,9 @@ import numpy as np
 from ..criterion import DEFAULT_OCCLUSION_PENALTY, EvalResult, batched_skinning, combine, subtree
 from ..errors import MocapError
 from ..rig import PARTS
-from ..skeleton import skin, skinning_matrices
+from ..mesh_lod import cluster_faces
+from ..skeleton import forward_kinematics, rest_matrices, skin, skinning_matrices
+from ..texture import learn_textures
 from . import gpu_shaders
 from .gpu_util import buffer_to_numpy, float_texture, init_gpu, matrix_to_gpu, view_projection
 
@@ -93,12 +95,19 @@ class GPUPartRenderer:
         See :func:`mocap_addon.criterion.combine`.
     max_batch : int
         Hypotheses per GPU pass (larger batches are split).
+    lod_cell : float
+        Vertex-clustering cell (metres) of the rendered triangles (``mesh_lod.cluster_faces``); 0 renders
+        ``rig.faces`` unchanged. 0.01 leaves arms and torso almost intact and thins the sub-pixel
+        finger triangles that dominate the arm's cost (3,190 -> 739 hand triangles on the sample rig).
+    cull_back : bool
+        Skip back-facing triangles (the mesh's outward winding; turn off for meshes with flipped
+        normals).
     near, far : float
         Clip distances (metres).
     """
 
     def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
-                 near=0.05, far=50.0):
+                 near=0.05, far=50.0, lod_cell=0.01, cull_back=True):
         import gpu
 
         self.renderer_name = init_gpu()
@@ -107,10 +116,12 @@ class GPUPartRenderer:
             raise MocapError("the renderer needs at least one camera")
         self.rigid, self.penalty, self.max_batch = rigid, float(occlusion_penalty), int(max_batch)
         self.near, self.far = near, far
-        faces = np.asarray(rig.faces, dtype=np.int64)
-        self.faces = faces
-        self.n_faces = len(faces)
-        self.face_label = _face_labels(rig.vertex_parts(), faces)
+        self.cull = "BACK" if cull_back else "NONE"
+        vparts = rig.vertex_parts()
+        self.faces = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
+        """(F, 3) int64 triangles rendered (``rig.faces`` decimated by ``mesh_lod.cluster_faces``)."""
+        self.n_faces = len(self.faces)
+        self.face_label = _face_labels(vparts, self.faces)
         if rigid:
             bidx = np.zeros((len(rig.verts), 4), np.float32)
             bidx[:, 0] = rig.dominant_bone()
@@ -119,26 +130,17 @@ class GPUPartRenderer:
         else:
             bidx, bw = _top4(rig.weights)
         self._bidx, self._bw = bidx, bw
-        corner = faces.ravel()
-        fmt = gpu.types.GPUVertFormat()
-        for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1)):
-            fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
-        self._geo = gpu.types.GPUVertBuf(fmt, len(corner))
-        self._geo.attr_fill("pos", np.ascontiguousarray(rig.verts[corner], np.float32))
-        self._geo.attr_fill("bidx", np.ascontiguousarray(bidx[corner]))
-        self._geo.attr_fill("bw", np.ascontiguousarray(bw[corner]))
-        self._geo.attr_fill("label", np.repeat(self.face_label + 1, 3).astype(np.float32))
-        self._tfmt = gpu.types.GPUVertFormat()
-        self._tfmt.attr_add(id="uvt", comp_type="F32", len=2, fetch_mode="FLOAT")
-        self._tfmt.attr_add(id="fcol", comp_type="F32", len=3, fetch_mode="FLOAT")
+        self._fmt = gpu.types.GPUVertFormat()
+        for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1), ("uvt", 2), ("fcol", 3)):
+            self._fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
         self._ibo_cache = {}
         self._targets = {}
         self.textures = None
-        self._atlas = None
-        self._tex_vbo = [self._texture_vbo(None, v) for v in range(len(self.cameras))]
+        self._vbo, self._corner = zip(*[self._view_vbo(None, v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
         self._frame = None
         self._part = None
+        self._inv_rest = np.linalg.inv(rest_matrices(rig))
         quad = gpu.types.GPUVertFormat()
         quad.attr_add(id="pos", comp_type="F32", len=2, fetch_mode="FLOAT")
         qv = gpu.types.GPUVertBuf(quad, 4)
@@ -146,25 +148,46 @@ class GPUPartRenderer:
         self._quad = gpu.types.GPUBatch(type="TRI_STRIP", buf=qv)
 
     # ------------------------------------------------------------------ textures and frames
-    def _texture_vbo(self, ts, view):
+    def _view_vbo(self, ts, view):
+        """Indexed geometry of one view: a vertex per distinct (mesh vertex, texture source, label).
+
+        Returns (GPUVertBuf, (F, 3) int32 corner -> buffer index)."""
         import gpu
 
         F = self.n_faces
-        uvt = np.full((F, 3, 2), -1.0, np.float32)
-        fcol = np.full((F, 3, 3), 0.5, np.float32)
+        src = np.full(F, -1) if ts is None else ts.sources(view)
+        key = np.stack([self.faces.ravel(), np.repeat(src, 3), np.repeat(self.face_label, 3)], axis=1)
+        uniq, inv = np.unique(key, axis=0, return_inverse=True)
+        vid, vsrc, vlab = uniq.T
+        n = len(uniq)
+        uvt = np.full((n, 2), -1.0, np.float32)
+        fcol = np.full((n, 3), 0.5, np.float32)
         if ts is not None:
-            src = ts.sources(view)
-            fcol[:] = ts.part_color[self.face_label][:, None, :]
-            for c in np.unique(src[src >= 0]):
-                sel = np.flatnonzero(src == c)
-                uv = ts.uv[c][self.faces[sel]]  # (n, 3, 2) OpenCV pixels in camera c's frame
+            fcol[:] = ts.part_color[vlab]
+            for c in np.unique(vsrc[vsrc >= 0]):
+                sel = np.flatnonzero(vsrc == c)
+                uv = ts.uv[c][vid[sel]]  # OpenCV pixels in camera c's frame
                 h = ts.images[c].shape[0]
-                uvt[sel, :, 0] = uv[..., 0] + 0.5 + PAD
-                uvt[sel, :, 1] = self._atlas_row0[c] + PAD + h - uv[..., 1] - 0.5
-        vbo = gpu.types.GPUVertBuf(self._tfmt, 3 * F)
-        vbo.attr_fill("uvt", uvt.reshape(-1, 2))
-        vbo.attr_fill("fcol", fcol.reshape(-1, 3))
-        return vbo
+                uvt[sel, 0] = uv[:, 0] + 0.5 + PAD
+                uvt[sel, 1] = self._atlas_row0[c] + PAD + h - uv[:, 1] - 0.5
+        vbo = gpu.types.GPUVertBuf(self._fmt, n)
+        vbo.attr_fill("pos", np.ascontiguousarray(self.rig.verts[vid], np.float32))
+        vbo.attr_fill("bidx", np.ascontiguousarray(self._bidx[vid]))
+        vbo.attr_fill("bw", np.ascontiguousarray(self._bw[vid]))
+        vbo.attr_fill("label", (vlab + 1).astype(np.float32))
+        vbo.attr_fill("uvt", uvt)
+        vbo.attr_fill("fcol", fcol)
+        return vbo, inv.reshape(F, 3).astype(np.int32)
+
+    def learn_textures(self, images, pose, frame=0, root_offset=None, tol=0.01):
+        """Learn (7.4) and install textures from this frame's images at ``pose``; returns the TextureSet.
+
+        ``images``: view name -> (H, W, 3) uint8. Uses the renderer's triangles (:attr:`faces`)."""
+        V = skin(self.rig, pose, rigid=self.rigid, root_offset=root_offset)
+        ts = learn_textures(self.cameras, [images[c.name] for c in self.cameras], V, self.faces,
+                            self.rig.vertex_parts(), len(PARTS), frame=frame, tol=tol)
+        self.set_textures(ts)
+        return ts
 
     def set_textures(self, textures) -> None:
         """Install a :class:`mocap_addon.texture.TextureSet` (learned in the same camera order)."""
@@ -184,8 +207,12 @@ class GPUPartRenderer:
             r += i.shape[0]
         self._atlas_row0 = row0
         self._atlas = float_texture(atlas)
+        if textures.face_visible.shape[1] != self.n_faces:
+            raise MocapError(f"textures were learned on {textures.face_visible.shape[1]} triangles, the renderer "
+                             f"draws {self.n_faces}; learn them with renderer.learn_textures() or pass "
+                             f"renderer.faces to texture.learn_textures()")
         self.textures = textures
-        self._tex_vbo = [self._texture_vbo(textures, v) for v in range(len(self.cameras))]
+        self._vbo, self._corner = zip(*[self._view_vbo(textures, v) for v in range(len(self.cameras))])
         self._ibo_cache.clear()  # batches hold the old texture buffers
 
     def set_frame(self, images) -> None:
@@ -209,10 +236,9 @@ class GPUPartRenderer:
         ck = (view, key)
         b = self._ibo_cache.get(ck)
         if b is None:
-            idx = (3 * np.asarray(faces_sel, np.int64)[:, None] + np.arange(3)).astype(np.int32)
+            idx = np.ascontiguousarray(self._corner[view][np.asarray(faces_sel, np.int64)])
             ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=idx)
-            b = gpu.types.GPUBatch(type="TRIS", buf=self._geo, elem=ibo)
-            b.vertbuf_add(self._tex_vbo[view])
+            b = gpu.types.GPUBatch(type="TRIS", buf=self._vbo[view], elem=ibo)
             self._ibo_cache[ck] = b
         return b
 
@@ -235,6 +261,8 @@ class GPUPartRenderer:
         return float_texture(d)
 
     def _draw(self, shader, batch, data_tex, vp, roi_size, fb_size, view, K, extra=None):
+        import gpu
+
         shader.uniform_sampler("bones", data_tex)
         shader.uniform_sampler("atlas", self._atlas)
         shader.uniform_float("viewproj", matrix_to_gpu(vp))
@@ -247,7 +275,9 @@ class GPUPartRenderer:
                 shader.uniform_int(k, v)
             else:
                 shader.uniform_sampler(k, v)
+        gpu.state.face_culling_set(self.cull)
         batch.draw_instanced(shader, instance_start=0, instance_count=K)
+        gpu.state.face_culling_set("NONE")
 
     def _render_static(self, S0, faces_sel, key, view, roi):
         """Render triangles at skinning matrices S0 (B,4,4) into an ROI target -> _Target (zl, colour)."""
@@ -350,7 +380,7 @@ class GPUPartRenderer:
         # the static batch key is per renderer; drop it so the next part re-creates its IBO
         for v in range(len(self.cameras)):
             self._ibo_cache.pop((v, ("static", id(self))), None)
-        self._part = dict(pose=pose, moving=moving, mask_bits=mask_bits, boxes=boxes, box_bones=used,
+        self._part = dict(pose=pose, moving=moving, G0=forward_kinematics(rig, pose, root_offset), mask_bits=mask_bits, boxes=boxes, box_bones=used,
                           views=views, root_offset=root_offset, n_moving_faces=len(mov_faces),
                           n_static_faces=len(stat_faces))
         gpu.state.depth_test_set("NONE")
@@ -412,7 +442,8 @@ class GPUPartRenderer:
 
         P = self._part
         K, nV = len(poses), len(self.cameras)
-        S = batched_skinning(self.rig, P["pose"], poses, P["moving"], P["root_offset"])
+        S = batched_skinning(self.rig, P["pose"], poses, P["moving"], P["root_offset"], G0=P["G0"],
+                             inv_rest=self._inv_rest)
         win = self._windows(S)
         size = win[..., 2:] - win[..., :2]
         tw = int(max(1, size[..., 0].max()))
