@@ -1,2 +1,174 @@
-"""Operators: track step."""
-classes = ()
+"""Operators: track step (thesis chapter 7) — ``mocap.track``.
+
+Modal in the UI (a timer advances one frame per tick, progress bar + status line, ESC cancels and
+keeps the frames done so far); a blocking loop over the same generator when Blender runs in the
+background or the operator is called from a script (``not self.options.is_invoke``).
+"""
+import json
+import os
+
+import bpy
+
+from ..mocap_addon.errors import MocapError
+
+_METHODS = (('sa', "Simplex annealing", "Nelder-Mead simplex with thermal fluctuations (thesis appendix A)"),
+            ('nm', "Nelder-Mead", "Plain downhill simplex (annealing at zero temperature)"),
+            ('cmaes', "CMA-ES", "Population method; evaluates a whole generation in one render pass"))
+
+
+def _abspath(p):
+    return os.path.abspath(bpy.path.abspath(p)) if p else None
+
+
+def take_from_scene(scene):
+    """A ``jobs.Take`` from the Scene.mocap settings (views with a calibrated camera and a video).
+
+    First-frame landmarks for pre-positioning are read from the camera's ``mocap_first_frame_landmarks``
+    custom property (JSON ``{name: [x, y]}``, video pixels) when present.
+    """
+    from ..mocap_addon.jobs import Take, TakeView
+    st = scene.mocap
+    views = []
+    for v in st.views:
+        if v.camera is None or not (v.clip or v.frames_path):
+            continue
+        lms = {}
+        raw = v.camera.get("mocap_first_frame_landmarks")
+        if raw:
+            lms = json.loads(raw) if isinstance(raw, str) else dict(raw)
+        views.append(TakeView(name=v.name, video=_abspath(v.clip.filepath) if v.clip else None,
+                              frames=None if v.clip else _abspath(v.frames_path),
+                              time_offset_s=v.time_offset_s or None, fps=v.video_fps or None,
+                              scale=v.video_scale or None, landmarks=lms))
+    if not views:
+        raise MocapError("no view has both a calibrated camera and a video or frame sequence (Views panel)")
+    fs = st.frame_start or scene.frame_start
+    fe = st.frame_end or scene.frame_end
+    track = [g for g, on in (("arm_l", st.track_arm_l), ("arm_r", st.track_arm_r)) if on]
+    rig = st.subject_armature.name if st.subject_armature else None
+    bones = {}
+    for r in st.roles:
+        if r.bones and not r.auto:
+            bones[r.name] = [b.strip() for b in r.bones.split(",") if b.strip()]
+    return Take(views=views, frame_start=fs, frame_end=fe, track=track or ["arm_l", "arm_r"], bones=bones,
+                rig=rig, initial_pose='scene' if st.initial_pose == 'SCENE' else 'prepose',
+                fps=scene.render.fps / scene.render.fps_base)
+
+
+class MOCAP_OT_track(bpy.types.Operator):
+    """Track the arms frame by frame and keyframe the subject rig (static torso assumed)"""
+
+    bl_idname = "mocap.track"
+    bl_label = "Track Arms"
+    bl_description = ("Track the arms over the frame range by matching the textured subject model to the "
+                      "video frames (simplex simulated annealing), and keyframe the subject rig. "
+                      "Assumes the torso does not move. ESC cancels and keeps the frames done")
+    bl_options = {'REGISTER', 'UNDO'}
+
+    method: bpy.props.EnumProperty(name="Search", items=_METHODS, default='sa')
+    max_evals: bpy.props.IntProperty(name="Evaluations per part", default=160, min=10, max=5000,
+                                     description="Criterion evaluations per body part and frame")
+    predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)
+
+    _timer = None
+    _gen = None
+
+    @classmethod
+    def poll(cls, context):
+        st = getattr(context.scene, "mocap", None)
+        if st is None or st.subject_armature is None:
+            cls.poll_message_set("Build the subject model first")
+            return False
+        if not any(v.camera is not None and (v.clip or v.frames_path) for v in st.views):
+            cls.poll_message_set("Give a calibrated view a video or frame sequence")
+            return False
+        return True
+
+    def _start(self, context):
+        from ..mocap_addon.anneal import AnnealOptions
+        from ..mocap_addon.blender import track_io
+        from ..mocap_addon.tracker import TrackOptions
+        take = take_from_scene(context.scene)
+        opt = TrackOptions(search=AnnealOptions(method=self.method, max_evals=self.max_evals),
+                           predict=self.predict)
+        self._inputs = track_io.prepare(take, context.scene, opt)
+        self._n = len(self._inputs.frames)
+        self._done = 0
+        self._gen = track_io.run(self._inputs)
+
+    def _step(self, context):
+        """Advance one frame; False when finished."""
+        try:
+            p = next(self._gen)
+        except StopIteration:
+            return False
+        self._done = p.index + 1
+        context.scene.mocap.last_report = f"Tracking {self._done}/{self._n}: {p.message}"
+        return True
+
+    def _finish(self, context, cancelled=False):
+        self._gen.close()  # writes any pending keyframes
+        n = self._done
+        msg = (f"Tracking cancelled after {n} of {self._n} frames; keyframes kept" if cancelled
+               else f"Tracked {n} frames")
+        context.scene.mocap.last_report = msg
+        self.report({'WARNING' if cancelled else 'INFO'}, msg)
+
+    def execute(self, context):
+        try:
+            self._start(context)
+            while self._step(context):
+                pass
+        except MocapError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        self._finish(context)
+        return {'FINISHED'}
+
+    def invoke(self, context, event):
+        if bpy.app.background:
+            return self.execute(context)
+        try:
+            self._start(context)
+        except MocapError as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        wm = context.window_manager
+        wm.progress_begin(0, self._n)
+        self._timer = wm.event_timer_add(0.01, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        wm = context.window_manager
+        if event.type == 'ESC':
+            self._cleanup(context)
+            self._finish(context, cancelled=True)
+            return {'FINISHED'}
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        try:
+            more = self._step(context)
+        except MocapError as err:
+            self._cleanup(context)
+            self._gen.close()
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        wm.progress_update(self._done)
+        for area in context.screen.areas if context.screen else ():
+            area.tag_redraw()
+        if not more:
+            self._cleanup(context)
+            self._finish(context)
+            return {'FINISHED'}
+        return {'RUNNING_MODAL'}
+
+    def _cleanup(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+
+
+classes = (MOCAP_OT_track,)

@@ -1,0 +1,68 @@
+"""``mocap.track`` (blocking path, as from a script / background) on scene settings, mock renderer."""
+import os
+import sys
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+cv2 = pytest.importorskip("cv2")
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "..", "engine"))
+
+from mocap_ui_util import fresh_scene, submodule  # noqa: E402
+from _tracker_mock import MockRenderer, two_cameras  # noqa: E402
+
+
+def test_track_operator_blocking(tmp_path, monkeypatch):
+    track_io = submodule("mocap_addon.blender.track_io")
+    rig_builder = submodule("mocap_addon.blender.rig_builder")
+    cam_io = submodule("mocap_addon.blender.cameras")
+    from mocap_addon.joints import ArmDofs
+    from mocap_addon.skeleton import identity_pose
+    scene = fresh_scene()
+    from mocap_addon.rig import load_sample_rig
+    rig = load_sample_rig()
+    arm_obj, mesh_obj = rig_builder.build_rig_objects(rig, "Subject", scene=scene)
+    cams = two_cameras(rig)
+    truth = {}
+    for i in range(4):
+        pose = identity_pose(rig)
+        for s in "lr":
+            pose = ArmDofs(rig, s).apply(pose, np.radians([0, 0, 0, 30 + 10 * i, 0]))[0]
+        truth[i] = pose
+    st = scene.mocap
+    st.subject_armature = arm_obj
+    for c in cams:
+        obj = cam_io.camera_to_blender(c, c.name, scene=scene)
+        os.makedirs(tmp_path / c.name)
+        for i in range(4):
+            img = np.full((240, 320, 3), 80, np.uint8)
+            img[0, 0] = i
+            cv2.imwrite(str(tmp_path / c.name / f"f_{i + 1:04d}.png"), img)
+        v = st.views.add()
+        v.name = c.name
+        v.camera = obj
+        v.frames_path = str(tmp_path / c.name / "f_%04d.png")
+    st.frame_start, st.frame_end = 1, 4
+    st.initial_pose = 'SCENE'
+    assert bpy.ops.mocap.track.poll()
+    made = []
+
+    def fake_renderer(inputs):
+        made.append(MockRenderer(inputs.rig, inputs.cameras, truth))
+        return made[-1]
+
+    monkeypatch.setattr(track_io, "make_renderer", fake_renderer)
+    assert bpy.ops.mocap.track(method='nm', max_evals=60) == {'FINISHED'}
+    assert made and made[0].n_evals > 0
+    assert "Tracked 4 frames" in st.last_report
+    fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
+    b = rig.bone_names[ArmDofs(rig, "l").fore[0]]
+    fc = fcs.find(f'pose.bones["{b}"].rotation_quaternion', index=0)
+    assert len(fc.keyframe_points) == 4
+    # bad input -> the operator reports and cancels, nothing tracked
+    st.frame_start, st.frame_end = 3, 9
+    with pytest.raises(RuntimeError, match="frame 5 is missing"):
+        bpy.ops.mocap.track(method='nm', max_evals=20)
