@@ -134,10 +134,20 @@ class MOCAP_PG_view(bpy.types.PropertyGroup):
     extra: bpy.props.StringProperty(options={'HIDDEN'})
 
 
+def _role_update(self, context):
+    """A user edit makes the entry manual and stores the map on the armature (``mocap_roles``)."""
+    self.auto = False
+    scene = self.id_data
+    if isinstance(scene, bpy.types.Scene):
+        from .mocap_addon.blender import model_io
+        model_io.write_roles(scene)
+
+
 class MOCAP_PG_role(bpy.types.PropertyGroup):
     """Bone role -> ordered bone names of the generic armature."""
 
-    bones: bpy.props.StringProperty(name="Bones", description="Bone name(s), comma-separated, in order")
+    bones: bpy.props.StringProperty(name="Bones", description="Bone name(s), comma-separated, in order",
+                                    update=_role_update)
     auto: bpy.props.BoolProperty(name="Automatic", default=False)
 
 

@@ -216,6 +216,77 @@ class MOCAP_OT_export_capture(_Guard, bpy.types.Operator, ExportHelper):
         return f"wrote {len(cap.views)} view(s) to {self.filepath}"
 
 
-classes = (MOCAP_OT_add_view, MOCAP_OT_remove_view, MOCAP_OT_move_view, MOCAP_OT_rename_view,
+# ---------------------------------------------------------------------- model (generic rig) choice
+class MOCAP_OT_pick_model(_Guard, bpy.types.Operator):
+    bl_idname = "mocap.pick_model"
+    bl_label = "Use Generic Model"
+    bl_description = ("Use an armature and the mesh it deforms as the generic model (default: the only "
+                      "armature deforming a mesh, or the selection) and resolve its bone roles")
+    bl_options = {'REGISTER', 'UNDO'}
+
+    armature: StringProperty(name="Armature", description="Armature object name (default: automatic)")
+    mesh: StringProperty(name="Mesh", description="Mesh object name (default: the one the armature deforms)")
+
+    def run(self, context):
+        from ..mocap_addon.blender import model_io
+        objs = context.scene.objects
+        arm = objs.get(self.armature) if self.armature else None
+        mesh = objs.get(self.mesh) if self.mesh else None
+        if self.armature and (arm is None or arm.type != 'ARMATURE'):
+            raise MocapError(f"no armature named {self.armature!r} in the scene")
+        if self.mesh and (mesh is None or mesh.type != 'MESH'):
+            raise MocapError(f"no mesh named {self.mesh!r} in the scene")
+        if arm is None and mesh is None and not self.armature and not self.mesh:
+            act = context.active_object
+            if act is not None and act.type == 'ARMATURE':
+                arm = act
+            elif act is not None and act.type == 'MESH' and act.find_armature() is not None:
+                mesh = act
+            elif context.scene.mocap.armature is not None:
+                arm = context.scene.mocap.armature
+        arm, mesh = model_io.pick_model(context.scene, arm, mesh)
+        resolved, missing = model_io.refresh_roles(context.scene)
+        msg = f"generic model {arm.name} + {mesh.name}: {len(resolved)}/{len(resolved) + len(missing)} roles"
+        return msg + (f"; missing {', '.join(missing)}" if missing else "")
+
+
+class MOCAP_OT_resolve_roles(_Guard, bpy.types.Operator):
+    bl_idname = "mocap.resolve_roles"
+    bl_label = "Resolve Roles"
+    bl_description = "Map bone roles automatically (sample/MakeHuman, Rigify FK, Mixamo, MPFB); keeps manual entries"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    keep_manual: bpy.props.BoolProperty(name="Keep manual entries", default=True)
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.mocap.armature is not None
+
+    def run(self, context):
+        from ..mocap_addon.blender import model_io
+        resolved, missing = model_io.refresh_roles(context.scene, keep_user=self.keep_manual)
+        return f"{len(resolved)} roles mapped" + (f"; missing {', '.join(missing)}" if missing else "")
+
+
+class MOCAP_OT_set_role(_Guard, bpy.types.Operator):
+    bl_idname = "mocap.set_role"
+    bl_label = "Map Role"
+    bl_description = "Map a bone role to bone(s) of the generic armature"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    role: StringProperty(name="Role")
+    bones: StringProperty(name="Bones", description="Bone name(s), comma-separated, in order")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.mocap.armature is not None
+
+    def run(self, context):
+        from ..mocap_addon.blender import model_io
+        names = model_io.set_role(context.scene, self.role, self.bones)
+        return f"role {self.role} = {', '.join(names)}"
+
+
+classes = (MOCAP_OT_pick_model, MOCAP_OT_resolve_roles, MOCAP_OT_set_role, MOCAP_OT_add_view, MOCAP_OT_remove_view, MOCAP_OT_move_view, MOCAP_OT_rename_view,
            MOCAP_OT_set_active_view, MOCAP_OT_update_view_camera, MOCAP_OT_attach_video,
            MOCAP_OT_import_capture, MOCAP_OT_export_capture)

@@ -1,10 +1,14 @@
-"""Panels and UI lists (3D View sidebar, tab "Mocap"). One module per workflow step."""
+"""Panels and UI lists (3D View sidebar, tab "Mocap"). One module per workflow step.
+
+Also installs the viewport overlay draw handler (``mocap_addon.blender.overlay``); shaders are
+created on first draw, never here.
+"""
 import importlib
 
 import bpy
 
 # Each module defines ``classes`` (a tuple of bpy classes); order follows the workflow.
-_MODULE_NAMES = ("main",)
+_MODULE_NAMES = ("main", "pipeline")
 
 
 def _classes():
@@ -16,4 +20,16 @@ def _classes():
 
 
 classes = _classes()
-register, unregister = bpy.utils.register_classes_factory(classes)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register_classes()
+    from ..mocap_addon.blender import overlay
+    overlay.register()
+
+
+def unregister():
+    from ..mocap_addon.blender import overlay
+    overlay.unregister()
+    _unregister_classes()
