@@ -306,46 +306,60 @@ def _sorted_bones(bones):
     return out
 
 
-def read_weights(mesh_obj, bone_names):
-    """(V, B) float32 weights from the vertex groups named after bones (others ignored).
+def read_weights(mesh_obj, bone_names, deform=None, sparse=False):
+    """Skin weights from the vertex groups named after (deforming) bones; other groups are ignored.
+
+    Parameters
+    ----------
+    mesh_obj : mesh object
+    bone_names : list[str], length B
+    deform : (B,) bool, optional — only these bones' groups count (Blender's Armature modifier
+        ignores groups of bones with ``use_deform`` off); default all.
+    sparse : bool — return ``(rows, cols, values)`` triplets instead of a dense matrix.
+
+    Returns
+    -------
+    (V, B) float32, or ``(rows (N,) int64, cols (N,) int64, values (N,) float32)``.
 
     One pass over the vertices' group entries (Blender offers no bulk getter for deform weights).
     """
     me = mesh_obj.data
-    col = {b: i for i, b in enumerate(bone_names)}
+    col = {b: i for i, b in enumerate(bone_names) if deform is None or deform[i]}
     g2b = {g.index: col[g.name] for g in mesh_obj.vertex_groups if g.name in col}
-    W = np.zeros((len(me.vertices), len(bone_names)), dtype=np.float32)
-    if not g2b:
-        return W
     rows, cols, vals = [], [], []
-    for v in me.vertices:
-        for g in v.groups:
-            b = g2b.get(g.group)
-            if b is not None and g.weight > 0:
-                rows.append(v.index)
-                cols.append(b)
-                vals.append(g.weight)
-    np.add.at(W, (np.asarray(rows, np.int64), np.asarray(cols, np.int64)), np.asarray(vals, np.float32))
+    if g2b:
+        for v in me.vertices:
+            for g in v.groups:
+                b = g2b.get(g.group)
+                if b is not None and g.weight > 0:
+                    rows.append(v.index)
+                    cols.append(b)
+                    vals.append(g.weight)
+    trip = np.asarray(rows, np.int64), np.asarray(cols, np.int64), np.asarray(vals, np.float32)
+    if sparse:
+        return trip
+    W = np.zeros((len(me.vertices), len(bone_names)), dtype=np.float32)
+    np.add.at(W, trip[:2], trip[2])
     return W
 
 
-def _rigify_transfer(W, bone_names, roles):
-    """Move the weights of each FK role bone's ``DEF-`` bones onto the FK control (in place)."""
-    for role, bones in roles.items():
+def _rigify_targets(bone_names, roles):
+    """(B,) int column map: each role FK control's ``DEF-`` bones -> the control, others -> self."""
+    target = np.arange(len(bone_names))
+    index = {n: i for i, n in enumerate(bone_names)}
+    for bones in roles.values():
         for b in bones:
-            stem_side = re.match(r"^(.*)_fk\.(L|R)$", b)
-            if not stem_side or stem_side.group(1) + "_fk" not in RIGIFY_DEF:
+            m = re.match(r"^(.*_fk)\.(L|R)$", b)
+            if not m or m.group(1) not in RIGIFY_DEF:
                 continue
-            stem, side = RIGIFY_DEF[stem_side.group(1) + "_fk"], stem_side.group(2)
-            pat = re.compile(rf"^DEF-{re.escape(stem)}\.{side}(\.\d+)?$")
-            j = bone_names.index(b)
-            for k, n in enumerate(bone_names):
+            pat = re.compile(rf"^DEF-{re.escape(RIGIFY_DEF[m.group(1)])}\.{m.group(2)}(\.\d+)?$")
+            for n, k in index.items():
                 if pat.match(n):
-                    W[:, j] += W[:, k]
-                    W[:, k] = 0.0
+                    target[k] = index[b]
+    return target
 
 
-def rig_from_objects(arm_obj, mesh_obj, name=None) -> Rig:
+def rig_from_objects(arm_obj, mesh_obj, name=None, prune=True) -> Rig:
     """Read a generic model from the scene as a :class:`Rig` in world space.
 
     Parameters
@@ -353,6 +367,10 @@ def rig_from_objects(arm_obj, mesh_obj, name=None) -> Rig:
     arm_obj : armature object
     mesh_obj : mesh object deformed by ``arm_obj``
     name : str, optional (default the armature object's name)
+    prune : bool
+        Leave out bones that neither deform the mesh (after the Rigify weight move) nor carry a
+        role nor are an ancestor of such a bone (a generated Rigify rig: ~700 bones -> the few
+        dozen the engine needs).  The kept bones' parents are unchanged.
 
     Returns
     -------
@@ -360,11 +378,11 @@ def rig_from_objects(arm_obj, mesh_obj, name=None) -> Rig:
         * ``verts`` (V, 3): the rest mesh (mesh data, i.e. before any modifier or armature deform)
           in world metres (``mesh_obj.matrix_world`` applied, so a Mixamo rig's 0.01 object scale
           is applied),
-        * bones: every bone of the armature, parents before children (in the order of the
+        * bones: the armature's bones (see ``prune``), parents before children (in the order of the
           ``mocap_bone_order`` property when present, so a built rig reads back in its own bone
           order; else Blender's), heads/tails in world space,
           ``bone_rest`` = world rotation of ``bone.matrix_local`` (columns x, y, z),
-        * ``weights`` (V, B): vertex groups matching bone names, rows normalised (vertices with no
+        * ``weights`` (V, B): vertex groups of deforming bones, rows normalised (vertices with no
           weight are bound to the first root bone); Rigify DEF weights moved onto FK controls,
         * ``landmarks`` from ``mocap_landmarks``, ``roles`` from ``mocap_roles`` or
           :func:`resolve_roles`, ``bone_parts`` from ``mocap_bone_parts`` or :func:`bone_parts_for`,
@@ -390,6 +408,26 @@ def rig_from_objects(arm_obj, mesh_obj, name=None) -> Rig:
             cand = [by_name[n] for n in order]
             if _sorted_bones(cand) == cand:
                 bones = cand
+    roles, _ = resolve_roles(arm_obj)
+    all_names = [b.name for b in bones]
+    rows, cols, vals = read_weights(mesh_obj, all_names, deform=[b.use_deform for b in bones], sparse=True)
+    if any(n.startswith("DEF-") for n in all_names):
+        cols = _rigify_targets(all_names, roles)[cols]
+    if prune:
+        idx = {n: i for i, n in enumerate(all_names)}
+        keep = np.zeros(len(bones), dtype=bool)
+        keep[np.unique(cols)] = True
+        keep[[idx[b] for bl in roles.values() for b in bl]] = True
+        for k in np.flatnonzero(keep):  # and every ancestor
+            b = bones[k].parent
+            while b is not None and not keep[idx[b.name]]:
+                keep[idx[b.name]] = True
+                b = b.parent
+        if not keep.any() and len(bones):
+            keep[0] = True
+        newcol = np.cumsum(keep) - 1
+        cols = newcol[cols]
+        bones = [b for b, k in zip(bones, keep) if k]
     names = [b.name for b in bones]
     index = {n: i for i, n in enumerate(names)}
     parents = np.array([index[b.parent.name] if b.parent else -1 for b in bones], dtype=np.int32)
@@ -416,10 +454,8 @@ def rig_from_objects(arm_obj, mesh_obj, name=None) -> Rig:
             uvl.data.foreach_get("uv", uv)
             loop_uv = uv.reshape(-1, 4, 2).astype(np.float64)
 
-    roles, _ = resolve_roles(arm_obj)
-    W = read_weights(mesh_obj, names)
-    if "rigify" == rig_family(arm_obj) or any(n.startswith("DEF-") for n in names):
-        _rigify_transfer(W, names, roles)
+    W = np.zeros((V, len(names)), dtype=np.float32)
+    np.add.at(W, (rows, cols), vals)
     s = W.sum(axis=1)
     if len(names):
         root = int(np.flatnonzero(parents < 0)[0])
@@ -515,7 +551,8 @@ def apply_pose(arm_obj, rig: Rig, pose, bones=None):
         :mod:`mocap_addon.skeleton`)
     bones : iterable of bone names, optional — only these (default all rig bones)
 
-    Bones switch to ``rotation_mode = 'QUATERNION'``; the quaternion sign is kept continuous with
+    Posing Rigify FK controls switches the rig's limbs to FK (:func:`use_fk`).  Bones switch to
+    ``rotation_mode = 'QUATERNION'``; the quaternion sign is kept continuous with
     the bone's current value (w . w_prev >= 0), so keyframes interpolate the short way.
     """
     pose = np.asarray(pose, dtype=np.float64)
@@ -523,6 +560,8 @@ def apply_pose(arm_obj, rig: Rig, pose, bones=None):
         raise MocapError(f"pose has shape {pose.shape}; rig {rig.name!r} needs ({rig.n_bones}, 3, 3)")
     pbs = arm_obj.pose.bones
     sel = rig.bone_names if bones is None else list(bones)
+    if any(re.search(r"_fk\.(L|R)$", n) for n in sel):
+        use_fk(arm_obj)
     for bname in sel:
         pb = pbs.get(bname)
         if pb is None:
@@ -534,6 +573,17 @@ def apply_pose(arm_obj, rig: Rig, pose, bones=None):
         if prev is not None and q.dot(prev) < 0:
             q.negate()
         pb.rotation_quaternion = q
+
+
+def use_fk(arm_obj):
+    """Switch a generated Rigify rig's limbs to FK (``IK_FK = 1`` on the limb parent bones), so the
+    FK controls the roles map to drive the skin.  Returns the names of the bones switched."""
+    out = []
+    for pb in arm_obj.pose.bones:
+        if "IK_FK" in pb.keys():
+            pb["IK_FK"] = 1.0
+            out.append(pb.name)
+    return out
 
 
 def evaluated_verts(mesh_obj, depsgraph=None):
