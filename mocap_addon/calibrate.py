@@ -396,7 +396,14 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         _, Rs, Ts = similarity_fit(P * scale, G0, scale=False)
         P = (P * scale) @ Rs.T + Ts
         R, t = _transform_cameras(R, t, scale, Rs, Ts)
-    elif setup == 2 and subject_height_m is not None and gh is not None:
+    elif setup == 2:
+        # the alternation lets the world drift (gauge freedom): bring it back onto the initial
+        # cameras (similarity on the camera centres), so that the given world frame is kept
+        C_init = np.stack([v.camera.center for v in views])
+        s2, Rs, Ts = similarity_fit(_centers(R, t), C_init, scale=True)
+        P = s2 * P @ Rs.T + Ts
+        R, t = _transform_cameras(R, t, s2, Rs, Ts)
+    if setup == 2 and subject_height_m is not None and gh is not None:
         h = landmark_height(dict(zip(L, P)))
         if h:
             scale = target_h / h
