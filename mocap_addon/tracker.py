@@ -44,6 +44,7 @@ class TrackOptions:
         (they carry the upper arm's twist); the thesis scores the searched part only.
     hand_in_forearm : bool, the forearm search scores the hand too (it shows the forearm twist).
     step_scale : float, multiplies the initial simplex steps (``dofs.steps``).
+    torso_check_every : int, measure the torso criterion every N frames (it costs a full render).
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
         first-frame value (and ``torso_warn_min`` more intensity units).
     """
@@ -56,6 +57,7 @@ class TrackOptions:
     hand_in_forearm: bool = True
     step_scale: float = 1.0
     torso_check: bool = True
+    torso_check_every: int = 5
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -63,7 +65,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "step_scale",
-                 "torso_check", "torso_warn_factor", "torso_warn_min"}
+                 "torso_check", "torso_check_every", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
@@ -186,6 +188,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     prev = None
     torso0 = None
     out, warnings = [], []
+    vis_prev = {}
     torso_bones = [rig.bone_index(b) for b in rig.roles.get("root", [])] or [0]
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
@@ -209,7 +212,12 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             sides = list(arms)
             part_ids = [_part_id(f"{stage}_{s}") for s in sides]
             if len(sides) > 1:
-                V = np.asarray(renderer.occlusion_ratios(pose, part_ids, root_offset=root_offset))
+                # the first frame renders the label image; later frames reuse the visibility found
+                # by the previous frame's search (same quantity, no extra render)
+                if all(f"{stage}_{s}" in vis_prev for s in sides):
+                    V = np.array([vis_prev[f"{stage}_{s}"] for s in sides])
+                else:
+                    V = np.asarray(renderer.occlusion_ratios(pose, part_ids, root_offset=root_offset))
                 sides = [sides[i] for i in np.argsort(-V, kind="stable")]
             for s in sides:
                 a = arms[s]
@@ -239,8 +247,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 if vis[part] < LOW_CONFIDENCE_V:
                     fw.append(f"frame {frame}: {part} mostly hidden (V={vis[part]:.2f}); low confidence")
         params = cur
+        vis_prev = dict(vis)
         torso = None
-        if opt.torso_check:
+        if opt.torso_check and index % max(1, opt.torso_check_every) == 0:
             renderer.begin_part(torso_bones, pose, mask_parts=[_part_id("torso")], root_offset=root_offset)
             r = renderer.evaluate(pose[None])
             renderer.end_part()

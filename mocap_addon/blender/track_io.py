@@ -266,7 +266,8 @@ def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=10, keyer=No
     names = [c.name for c in inputs.cameras]
     sources = [FrameSource(v, inputs.fps) for v in inputs.take.views]
     pose0, pre = initial_pose(inputs)
-    learner = TextureLearner(inputs.cameras, rig.faces, rig.vertex_parts(), every=texture_every)
+    faces = getattr(renderer, "faces", rig.faces)      # the GPU renderer draws a decimated mesh
+    learner = TextureLearner(inputs.cameras, faces, rig.vertex_parts(), every=texture_every)
     keyer = keyer or (lambda frs: write_results(inputs.arm_obj, rig, frs, inputs.sides))
     pending = []
     gen = track(renderer, rig, iter_frames(sources, names, inputs.frames), pose0, inputs.options,

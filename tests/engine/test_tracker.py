@@ -77,6 +77,10 @@ def test_hierarchy_and_least_occluded_first(setup, sample_rig):
     a_l, a_r = arms["l"], arms["r"]
     # upper arms first (right is less occluded here), then forearms (left less occluded)
     assert begins == [tuple(a_r.upper), tuple(a_l.upper), tuple(a_l.fore), tuple(a_r.fore)]
+    # later frames order by the visibility their predecessor's search measured: no extra label render
+    r2 = MockRenderer(sample_rig, cams, poses, occlusion=occ)
+    run(track(r2, sample_rig, frame_images(cams, 3), start, opt))
+    assert sum(e[0] == "occ" for e in r2.log) == 2
 
 
 def test_static_torso_warning(setup, sample_rig):
@@ -87,7 +91,7 @@ def test_static_torso_warning(setup, sample_rig):
         p[0] = axis_angle([0, 1, 0], np.radians(12)) @ p[0]
         moved[f] = p
     r = MockRenderer(sample_rig, cams, moved)
-    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=30), torso_warn_min=1.0)
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=30), torso_warn_min=1.0, torso_check_every=1)
     res = run(track(r, sample_rig, frame_images(cams, N), start, opt))
     warned = {int(w.split(":")[0].split()[1]) for w in res.warnings if "torso" in w}
     assert warned and min(warned) == 5
