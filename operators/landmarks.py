@@ -11,6 +11,14 @@ from .views import _Guard, _view_name_arg
 PICK_RADIUS_PX = 12.0
 
 
+def _undo_push(message):
+    """One undo step per click/drag/delete inside the modal operator (no-op without a window)."""
+    try:
+        bpy.ops.ed.undo_push(message=message)
+    except RuntimeError:
+        pass
+
+
 def _landmark_arg(op, context, view=None):
     """The landmark named by ``op.landmark`` or the active one."""
     st = context.scene.mocap
@@ -181,13 +189,13 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
                 if 0 <= i < len(v.landmarks):
                     views_io.set_landmark(v, v.landmarks[i].name, px)
                     st.active_landmark_index = views_io.next_missing(v, i)
-                    bpy.ops.ed.undo_push(message="Place landmark")
+                    _undo_push("Place landmark")
                 self._status(context)
                 context.area.tag_redraw()
                 return {'RUNNING_MODAL'}
             if event.value == 'RELEASE' and self._drag is not None:
                 self._drag = None
-                bpy.ops.ed.undo_push(message="Move landmark")
+                _undo_push("Move landmark")
                 self._status(context)
                 return {'RUNNING_MODAL'}
         if event.type in {'DEL', 'X', 'BACK_SPACE'} and event.value == 'PRESS':
@@ -197,7 +205,7 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
             if 0 <= i < len(v.landmarks):
                 views_io.clear_landmark(v, v.landmarks[i].name)
                 st.active_landmark_index = i
-                bpy.ops.ed.undo_push(message="Remove landmark")
+                _undo_push("Remove landmark")
             self._status(context)
             context.area.tag_redraw()
             return {'RUNNING_MODAL'}

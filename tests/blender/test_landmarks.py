@@ -195,3 +195,62 @@ def test_region_pixel_pure_functions():
     px = rng.uniform(0, 100, size=(10, 2))
     assert np.allclose(region_to_pixel(pixel_to_region(px, frame, size), frame, size), px)
     assert nearest([(0, 0), (10, 10)], (9, 8), 5) == 1 and nearest([(0, 0)], (9, 8), 5) == -1
+
+
+def test_modal_click_drag_delete_esc(scene):
+    """Drive the modal operator's event handling with a stand-in camera-view region."""
+    import types
+    from types import SimpleNamespace
+    from mathutils import Matrix
+
+    pkg = U.addon()
+    import importlib
+    ops = importlib.import_module(pkg.__name__ + ".operators.landmarks")
+    Op = ops.MOCAP_OT_place_landmark
+    st = scene.mocap
+    v = st.views[0]
+    obj = v.camera
+    bpy.context.view_layer.update()
+    # region 400x300 showing the 160x120 frame at 2 px per photo px, lower-left corner at (40, 30)
+    rw, rh, s = 400, 300, 2.0
+    dg = bpy.context.evaluated_depsgraph_get()
+    P = obj.calc_matrix_camera(dg, x=160, y=120)
+    fw, fh = s * 160, s * 120
+    win = Matrix(((fw / rw, 0, 0, 0), (0, fh / rh, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))) @ P
+    headers = []
+    area = SimpleNamespace(type='VIEW_3D', header_text_set=headers.append, tag_redraw=lambda: None)
+    ctx = SimpleNamespace(scene=scene, region=SimpleNamespace(width=rw, height=rh), area=area,
+                          region_data=SimpleNamespace(perspective_matrix=win @ obj.matrix_world.inverted(),
+                                                      view_perspective='CAMERA'))
+    fake = SimpleNamespace(_view=v, _drag=None)
+    for name in ("_pixel", "_hit", "_status", "_finish"):
+        setattr(fake, name, types.MethodType(getattr(Op, name), fake))
+
+    def ev(t, value='PRESS', px=None):
+        x, y = (0, 0) if px is None else (40 + (px[0] + 0.5) * s, 30 + fh - (px[1] + 0.5) * s)
+        return SimpleNamespace(type=t, value=value, mouse_region_x=x, mouse_region_y=y)
+
+    st.active_landmark_index = 0
+    assert Op.modal(fake, ctx, ev('LEFTMOUSE', px=(20.0, 30.0))) == {'RUNNING_MODAL'}
+    head = _lm(v, "head_top")
+    assert head.state == 'PLACED' and (head.x, head.y) == pytest.approx((20.0, 30.0), abs=1e-4)
+    assert st.active_landmark_index == 1  # advanced to the next missing landmark (nose_tip)
+    Op.modal(fake, ctx, ev('LEFTMOUSE', 'RELEASE', px=(20.0, 30.0)))
+    Op.modal(fake, ctx, ev('LEFTMOUSE', px=(100.0, 50.0)))
+    assert _lm(v, "nose_tip").state == 'PLACED' and st.active_landmark_index == 2
+    Op.modal(fake, ctx, ev('LEFTMOUSE', 'RELEASE', px=(100.0, 50.0)))
+    # press on head_top (within the pick radius) and drag it
+    Op.modal(fake, ctx, ev('LEFTMOUSE', px=(21.0, 31.0)))
+    assert fake._drag == 0 and st.active_landmark_index == 0
+    Op.modal(fake, ctx, ev('MOUSEMOVE', px=(60.0, 70.0)))
+    Op.modal(fake, ctx, ev('LEFTMOUSE', 'RELEASE', px=(60.0, 70.0)))
+    assert (head.x, head.y) == pytest.approx((60.0, 70.0), abs=1e-4) and fake._drag is None
+    assert _lm(v, "chin").state == 'MISSING'  # the drag placed nothing else
+    # Delete over nose_tip removes it
+    Op.modal(fake, ctx, ev('DEL', px=(100.0, 50.0)))
+    assert _lm(v, "nose_tip").state == 'MISSING' and head.state == 'PLACED'
+    # a click outside the photo passes through (navigation) and places nothing
+    out = SimpleNamespace(type='LEFTMOUSE', value='PRESS', mouse_region_x=5, mouse_region_y=5)
+    assert Op.modal(fake, ctx, out) == {'PASS_THROUGH'}
+    assert Op.modal(fake, ctx, ev('MIDDLEMOUSE')) == {'PASS_THROUGH'}
+    assert Op.modal(fake, ctx, ev('ESC')) == {'FINISHED'} and headers[-1] is None
