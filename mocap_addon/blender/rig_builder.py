@@ -162,7 +162,7 @@ def skin_material(name="Mocap Skin"):
     return mat
 
 
-def build_rig_objects(rig: Rig, name="MakeHuman", collection=None, scene=None):
+def build_rig_objects(rig: Rig, name="MakeHuman", collection=None, scene=None, generated=None):
     """Armature + skinned mesh for ``rig``.
 
     Parameters
@@ -173,6 +173,10 @@ def build_rig_objects(rig: Rig, name="MakeHuman", collection=None, scene=None):
         Armature object name; the mesh is ``<name>_body``.
     collection : bpy.types.Collection, optional
         Where both objects are linked (default the scene collection); must be in the view layer.
+    generated : str, optional
+        Marks pipeline outputs (e.g. ``"intermediate"``, ``"subject"``): stored as the ID property
+        ``mocap_generated`` on both objects, so :func:`scene_io.find_generic_model` never takes
+        them for the user's generic model.
 
     Returns
     -------
@@ -189,6 +193,8 @@ def build_rig_objects(rig: Rig, name="MakeHuman", collection=None, scene=None):
     mod.use_vertex_groups = True
     mod.use_bone_envelopes = False
     mod.use_deform_preserve_volume = False
+    if generated:
+        arm_obj["mocap_generated"] = mesh_obj["mocap_generated"] = str(generated)
     return arm_obj, mesh_obj
 
 

@@ -22,7 +22,8 @@ def rigify_rig():
     bpy.ops.pose.rigify_generate()
     rig = next(o for o in bpy.context.scene.objects if o.type == 'ARMATURE' and o != meta)
     bpy.ops.object.mode_set(mode='OBJECT')
-    return meta, rig
+    yield meta, rig
+    bpy.ops.preferences.addon_disable(module="rigify")  # leave the session as we found it
 
 
 def _points_mesh(arm, bone_names, per_bone=5):

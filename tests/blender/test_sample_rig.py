@@ -229,6 +229,9 @@ def test_find_generic_model(rig):
     # pipeline outputs are not candidates
     a2, m2 = rig_builder.build_rig_objects(rig, "MakeHuman_subject")
     assert scene_io.find_generic_model(scene) == (arm, mesh)
+    a4, m4 = rig_builder.build_rig_objects(rig, "Warped", generated="intermediate")
+    assert a4["mocap_generated"] == "intermediate"
+    assert scene_io.find_generic_model(scene) == (arm, mesh)
     a3, m3 = rig_builder.build_rig_objects(rig, "Other")
     with pytest.raises(MocapError, match="several armatures.*MakeHuman.*Other"):
         scene_io.find_generic_model(scene)
