@@ -685,7 +685,24 @@ def take_from_dict(d, base_dir=".", source=None, vocabulary=LANDMARKS, check_fil
         if not isinstance(fx, list):
             raise ctx.err("fixed", f"must be a list of joint names, got {_tname(fx)}")
         take.fixed = [ctx.str_(n, f"fixed[{j}]") for j, n in enumerate(fx)]
+    if take.limits or take.fixed:
+        _check_joints(ctx, take)
     return take
+
+
+def _check_joints(ctx, take):
+    """Joint / axis names of ``limits`` and ``fixed`` as the tracker's :mod:`.joints` knows them."""
+    try:
+        from .joints import JointConfig
+    except ImportError:  # pragma: no cover - tracker not in this build
+        return
+    try:
+        JointConfig.from_take(take.limits, take.fixed)
+    except MocapError as e:
+        key = e.where or "limits"
+        msg = str(e)
+        msg = msg[len(key) + 2:] if msg.startswith(key + ": ") else msg
+        raise ctx.err(key, msg) from None
 
 
 def take_to_dict(take: Take, base_dir=".") -> dict:

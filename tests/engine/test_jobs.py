@@ -185,7 +185,8 @@ def _take_doc():
         "bones": {"upper_arm_l": "upperarm.L", "forearm_l": ["lowerarm01.L", "lowerarm02.L"]},
         "rig": "Armature",
         "initial_pose": "scene",
-        "limits": {"elbow_l": {"flex": [0.0, 150.0]}},
+        "limits": {"elbow": {"flexion": [0.0, 150.0]}},
+        "fixed": ["forearm"],
     }
 
 
@@ -205,7 +206,8 @@ def test_take_load_and_round_trip(take_dir):
     assert v2.frames == str(take_dir / "cam2" / "frame_%04d.png") and v2.n_frames == 4
     assert take.bones == {"upper_arm_l": ["upperarm.L"], "forearm_l": ["lowerarm01.L", "lowerarm02.L"]}
     assert take.roles() == ["upper_arm_l", "forearm_l", "hand_l", "upper_arm_r", "forearm_r", "hand_r"]
-    assert take.initial_pose == "scene" and take.limits == {"elbow_l": {"flex": (0.0, 150.0)}}
+    assert take.initial_pose == "scene" and take.limits == {"elbow": {"flexion": (0.0, 150.0)}}
+    assert take.fixed == ["forearm"]
     # frame mapping: frame f of a frames view with no offset reads file f; the video is 1 frame ahead
     assert v2.frame_path(3, 24.0).endswith("frame_0003.png")
     assert v1.source_frame(1, 24.0) == 1 and v1.source_frame(3, 24.0) == 3
@@ -234,7 +236,9 @@ def test_take_load_and_round_trip(take_dir):
     (lambda d: d["bones"].update(elbow="x"), "bones.elbow", "unknown bone role"),
     (lambda d: d["bones"].update(hand_l=3), "bones.hand_l", "bone name"),
     (lambda d: d.update(initial_pose="tpose"), "initial_pose", "must be one of"),
-    (lambda d: d["limits"]["elbow_l"].update(flex=[150.0, 0.0]), "limits.elbow_l.flex", "above upper limit"),
+    (lambda d: d["limits"]["elbow"].update(flexion=[150.0, 0.0]), "limits.elbow.flexion", "above upper limit"),
+    (lambda d: d["limits"].update(knee={"flexion": [0.0, 90.0]}), "limits.knee.flexion", "unknown joint axis"),
+    (lambda d: d.update(fixed=["wrist"]), "fixed", "unknown joint 'wrist'"),
     (lambda d: d["views"][0].update(scale=0), "views[0].scale", "> 0"),
 ])
 def test_take_malformed(take_dir, mutate, key, problem):
