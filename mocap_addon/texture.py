@@ -122,7 +122,8 @@ def vertex_visibility(camera, verts, faces, tol=0.01, depth=None):
     ----------
     camera : Camera
     verts : (V, 3) posed world vertices (metres); faces : (F, 3) triangles.
-    tol : float, depth tolerance in metres (a vertex up to ``tol`` behind the z-buffer is visible).
+    tol : float, depth tolerance in metres: a vertex up to ``tol + 2 z / f`` (two pixel footprints) behind
+        the z-buffer at its pixel is visible.
     depth : (h, w) float, optional precomputed z-buffer (e.g. from the GPU renderer).
 
     Returns
@@ -137,14 +138,11 @@ def vertex_visibility(camera, verts, faces, tol=0.01, depth=None):
     vis = np.zeros(len(verts), dtype=bool)
     idx = np.flatnonzero(inside)
     u = np.clip(np.rint(uv[idx]).astype(np.int64), 0, [w - 1, h - 1])
-    # minimum depth of the 3x3 neighbourhood: a vertex sits on the boundary of its own triangles
-    zmin = np.full(len(idx), np.inf)
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            x = np.clip(u[:, 0] + dx, 0, w - 1)
-            y = np.clip(u[:, 1] + dy, 0, h - 1)
-            zmin = np.minimum(zmin, depth[y, x])
-    vis[idx] = z[idx] <= zmin + tol
+    # depth of the surface at the vertex's pixel; the tolerance grows with the pixel footprint
+    # (a sloped surface changes depth by about a footprint per pixel)
+    zbuf = depth[u[:, 1], u[:, 0]]
+    tol_eff = tol + 2.0 * z[idx] / camera.focal
+    vis[idx] = z[idx] <= zbuf + tol_eff
     return uv, vis
 
 

@@ -69,7 +69,7 @@ class _Target:
 
         self.w, self.h = int(w), int(h)
         self.color = [gpu.types.GPUTexture((self.w, self.h), format="RGBA32F") for _ in range(n_color)]
-        self.depth = gpu.types.GPUTexture((self.w, self.h), format="DEPTH_COMPONENT24")
+        self.depth = gpu.types.GPUTexture((self.w, self.h), format="DEPTH_COMPONENT32F")
         self.fb = gpu.types.GPUFrameBuffer(depth_slot=self.depth, color_slots=tuple(self.color))
         self.buf = gpu.types.Buffer("FLOAT", self.w * self.h * 4)
 

@@ -1,0 +1,236 @@
+"""GPU puppet renderer and criterion (issue 7): projection of rendered landmarks, depth order with one
+arm in front of the other, batched == single == thesis-faithful, and E(u) minimal at the true pose
+on images rendered by Cycles (not by this renderer)."""
+import os
+import tempfile
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from mocap_addon.camera import Camera, look_at, make_K  # noqa: E402
+from mocap_addon.rig import PARTS, load_sample_rig  # noqa: E402
+from mocap_addon.skeleton import axis_angle, identity_pose, skin, world_to_local_rotation  # noqa: E402
+from mocap_addon.texture import rasterize, vertex_visibility  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_sample_rig()
+
+
+def _cam(center, target, size, f, name):
+    R, t = look_at(center, target)
+    return Camera(make_K(f, size), R, t, size, name=name)
+
+
+def _arm_forward(rig, pose, side):
+    """Pose with the upper arm ``side`` ('L'/'R') pointing forward (-Y), forearm straight."""
+    pose = pose.copy()
+    b = rig.bone_index(f"upperarm01.{side}")
+    d = rig.bone_tails[b] - rig.bone_heads[b]
+    d /= np.linalg.norm(d)
+    target = np.array([0.0, -1.0, -0.05])
+    target /= np.linalg.norm(target)
+    ax = np.cross(d, target)
+    Rw = axis_angle(ax, np.arccos(np.clip(d @ target, -1, 1)))
+    pose[b] = world_to_local_rotation(rig, pose, b, Rw)
+    return pose
+
+
+def test_rendered_landmarks_land_on_engine_projection(rig):
+    """Texture = bright dots at the landmarks' projections; the rendered dots' centroids must be
+    within 0.5 px of Camera.project (texture coordinates and GL projection share the convention).
+    The textures are learned without the depth test (``tol`` huge) so every front-facing triangle
+    takes its own camera's texture: re-rendering the same pose is then an identity warp."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (320, 240)
+    cams = [_cam([0.6, -3.0, 1.3], [0.0, 0.0, 1.2], size, 560.0, "front"),
+            _cam([-2.2, -1.8, 1.5], [0.0, 0.0, 1.2], size, 520.0, "left")]
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=0.0)
+    V = skin(rig, pose, rigid=True)
+    names = list(rig.landmarks)
+    X = rig.landmark_positions(names, V)
+    imgs, checked, errs = {}, 0, []
+    yy, xx = np.mgrid[0:size[1], 0:size[0]]
+    for cam in cams:
+        uv, vis = vertex_visibility(cam, V, r.faces)
+        img = np.full((size[1], size[0], 3), 40.0)
+        luv = cam.project(X)
+        lvis = vis[[rig.landmarks[n] for n in names]]
+        for (u, v), ok in zip(luv, lvis):
+            if ok:
+                img += 200.0 * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 1.2 ** 2))[..., None]
+        imgs[cam.name] = np.clip(img, 0, 255).astype(np.uint8)
+    r.learn_textures(imgs, pose, tol=1e9)
+    for v, cam in enumerate(cams):
+        img, lab, _ = r.render(pose, v)
+        luv = cam.project(X)
+        _, vis = vertex_visibility(cam, V, r.faces)
+        for n, (u, vv) in zip(names, luv):
+            if not vis[rig.landmarks[n]]:
+                continue
+            x0, y0 = int(round(u)) - 4, int(round(vv)) - 4
+            if x0 < 0 or y0 < 0 or x0 + 9 > size[0] or y0 + 9 > size[1]:
+                continue
+            if np.any(lab[y0:y0 + 9, x0:x0 + 9] == 0):  # dot straddles the silhouette: skip
+                continue
+            w = img[y0:y0 + 9, x0:x0 + 9].mean(axis=2) - 40.0
+            w = np.clip(w, 0, None)
+            if w.sum() < 300:  # the dot's texels were not visible enough (grazing surface)
+                continue
+            cu = (w * xx[y0:y0 + 9, x0:x0 + 9]).sum() / w.sum()
+            cv = (w * yy[y0:y0 + 9, x0:x0 + 9]).sum() / w.sum()
+            others = np.delete(luv, names.index(n), axis=0)
+            if np.any(np.hypot(*(others - (u, vv)).T) < 9):  # another dot inside the window
+                continue
+            errs.append(np.hypot(cu - u, cv - vv))
+            checked += 1
+    errs = np.array(errs)
+    print("landmark errors px", errs.round(3))
+    assert checked >= 6, (checked, errs)
+    assert np.median(errs) < 0.1 and errs.max() < 0.5, errs.round(3)
+
+
+def test_depth_order_arm_in_front_of_arm(rig):
+    """Side view from the subject's left with both arms forward: the left arm hides the right one,
+    GPU labels agree with the numpy z-buffer, and the occlusion ratios say so."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (200, 150)
+    cam = _cam([3.0, -0.4, 1.35], [0.0, -0.4, 1.3], size, 260.0, "side")
+    pose = _arm_forward(rig, _arm_forward(rig, identity_pose(rig), "L"), "R")
+    r = GPUPartRenderer(rig, [cam], rigid=True, lod_cell=0.0)
+    _, lab, depth = r.render(pose, 0)
+    fl, fr = PARTS.index("forearm_l") + 1, PARTS.index("forearm_r") + 1
+    _, lab_r, _ = r.render(pose, 0, faces_sel=np.flatnonzero(r.face_label == fr - 1), key="fr")
+    _, lab_l, _ = r.render(pose, 0, faces_sel=np.flatnonzero(r.face_label == fl - 1), key="fl")
+    both = (lab_r == fr) & (lab_l == fl)
+    assert both.sum() > 50, both.sum()
+    assert np.mean(lab[both] == fl) > 0.99
+    # reference z-buffer (numpy) of the same triangles and skinning
+    V = skin(rig, pose, rigid=True)
+    uv, z = cam.project(V, with_depth=True)
+    d_ref, f_ref, _ = rasterize(uv, z, r.faces, size)
+    lab_ref = np.where(f_ref >= 0, r.face_label[np.maximum(f_ref, 0)] + 1, 0)
+    body = (lab > 0) | (lab_ref > 0)
+    assert np.mean(lab[body] == lab_ref[body]) > 0.98
+    fin = np.isfinite(d_ref) & np.isfinite(depth)
+    assert np.median(np.abs(depth[fin] - d_ref[fin])) < 1e-3
+    V_l, V_r = r.occlusion_ratios(pose, [fl - 1, fr - 1])
+    assert V_l > 0.95 and V_r < 0.5, (V_l, V_r)
+
+
+def test_batched_single_and_faithful_agree(rig):
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (240, 180)
+    cams = [_cam([0.8, -3.0, 1.3], [0.2, 0.0, 1.1], size, 280.0, "a"),
+            _cam([-1.2, -2.8, 1.6], [0.2, 0.0, 1.1], size, 280.0, "b")]
+    rng = np.random.default_rng(3)
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True)
+    tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
+    r.learn_textures(tex, pose)
+    r.set_frame({c.name: r.render(pose, v)[0] for v, c in enumerate(cams)})
+    ub = rig.role_bones("upper_arm_l")
+    r.begin_part(ub, pose)
+    P = np.repeat(pose[None], 12, 0)
+    for k in range(1, 12):
+        a = rng.normal(0, 0.25, 3)
+        P[k, ub[0]] = axis_angle(a, np.linalg.norm(a))
+    batch = r.evaluate(P)
+    single = [r.evaluate(P[k]) for k in range(12)]
+    assert np.allclose(batch.E, [s.E[0] for s in single], atol=1e-3)
+    assert np.array_equal(batch.visible, np.concatenate([s.visible for s in single]))
+    faithful = r.evaluate_faithful(P, [PARTS.index("upper_arm_l")])
+    assert np.array_equal(batch.visible, faithful.visible)
+    assert np.nanmax(np.abs(batch.error - faithful.error)) < 0.6  # float vs 8-bit rounding
+    assert batch.E[0] == batch.E.min() and batch.error[0] < 1.0
+
+
+# ------------------------------------------------------------------ Cycles ground truth
+def _cycles_frames(rig, cams, poses, tmp):
+    """Render each pose from each camera with Cycles (S's procedural subject material)."""
+    from mocap_addon.blender import synth_scene as ss
+
+    scene = bpy.data.scenes.new("g_cycles")
+    col = scene.collection
+    region, limb = ss.limb_attributes(rig)
+    mat = ss.body_material(seed=1)
+    ss.build_lights(col, seed=2, subject_height=rig.height())
+    ss.setup_world(scene)
+    ss.setup_cycles(scene, samples=8, denoise=False, threads=2)
+    scene.render.resolution_percentage = 100
+    out = []
+    me = bpy.data.meshes.new("g_subject")
+    obj = bpy.data.objects.new("g_subject", me)
+    col.objects.link(obj)
+    cam_objs = []
+    from mocap_addon.blender import cameras as bcams
+
+    for c in cams:
+        cam_objs.append(bcams.camera_to_blender(c, name=f"g_{c.name}", collection=col))
+    import cv2
+
+    for i, pose in enumerate(poses):
+        V = skin(rig, pose, rigid=False)
+        me.clear_geometry()
+        me.from_pydata(V.tolist(), [], rig.faces.tolist())
+        me.materials.clear()
+        me.materials.append(mat)
+        ss.set_point_attribute(me, "synth_region", region)
+        ss.set_point_attribute(me, "synth_limb", limb)
+        me.update()
+        frame = {}
+        for c, co in zip(cams, cam_objs):
+            scene.camera = co
+            scene.render.resolution_x, scene.render.resolution_y = c.size
+            path = os.path.join(tmp, f"f{i}_{c.name}.png")
+            scene.render.filepath = path
+            bpy.ops.render.render(write_still=True, scene=scene.name)
+            frame[c.name] = cv2.imread(path, cv2.IMREAD_COLOR)[..., ::-1].copy()
+        out.append(frame)
+    return out
+
+
+def test_criterion_minimal_at_true_pose_on_cycles_images(rig, artifacts):
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (200, 150)
+    cams = [_cam([1.2, -2.2, 1.4], [0.3, 0.0, 1.15], size, 230.0, "c1"),
+            _cam([-0.6, -2.4, 1.7], [0.3, 0.0, 1.15], size, 230.0, "c2")]
+    ua, fa = rig.role_bones("upper_arm_l"), rig.role_bones("forearm_l")
+    pose0 = identity_pose(rig)
+    true = {"ua": np.radians(25.0), "fa": np.radians(35.0)}
+
+    def posed(a_ua, a_fa):
+        p = pose0.copy()
+        p[ua[0]] = axis_angle([1, 0, 0], a_ua)  # hinge-plane swing of the upper arm
+        p[fa[0]] = axis_angle([1, 0, 0], a_fa)  # elbow flexion about the hinge axis
+        return p
+
+    pose1 = posed(true["ua"], true["fa"])
+    with tempfile.TemporaryDirectory() as tmp:
+        f0, f1 = _cycles_frames(rig, cams, [pose0, pose1], tmp)
+    import cv2
+
+    for name, img in f1.items():
+        cv2.imwrite(os.path.join(artifacts, f"renderer_cycles_{name}.png"), img[..., ::-1])
+    r = GPUPartRenderer(rig, cams, rigid=False)
+    r.learn_textures(f0, pose0, frame=0)  # the pre-positioned model in the first frame
+    r.set_frame(f1)
+    offs = np.radians(np.arange(-20, 21, 5.0))
+    # upper arm sweep (forearm at its true relative angle)
+    r.begin_part(ua, posed(0.0, true["fa"]))
+    res = r.evaluate(np.stack([posed(true["ua"] + o, true["fa"]) for o in offs]))
+    assert np.argmin(res.E) == len(offs) // 2, res.E.round(2)
+    assert not res.low_confidence[len(offs) // 2]
+    # elbow sweep with the upper arm at truth
+    r.begin_part(fa, posed(true["ua"], 0.0))
+    res = r.evaluate(np.stack([posed(true["ua"], true["fa"] + o) for o in offs]))
+    assert np.argmin(res.E) == len(offs) // 2, res.E.round(2)
+    assert res.E[len(offs) // 2] < 0.8 * np.median(res.E)
