@@ -94,6 +94,16 @@ class MOCAP_PG_landmark(bpy.types.PropertyGroup):
 
 
 def _view_name_update(self, context):
+    """Keep view names unique (``cam1.001`` like Blender) and the camera's ``mocap_view`` in sync."""
+    scene = self.id_data
+    others = [v.name for v in scene.mocap.views if v.as_pointer() != self.as_pointer()] \
+        if isinstance(scene, bpy.types.Scene) else []
+    if self.name in others:
+        k = 1
+        while f"{self.name}.{k:03d}" in others:
+            k += 1
+        self.name = f"{self.name}.{k:03d}"  # re-enters this callback once, with a free name
+        return
     cam = self.camera
     if cam is not None and cam.get("mocap_view") != self.name:
         cam["mocap_view"] = self.name

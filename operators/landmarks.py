@@ -109,10 +109,14 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
     def invoke(self, context, event):
         if self.properties.is_property_set("pixel"):
             return self.execute(context)
-        if context.area is None or context.area.type != 'VIEW_3D' or context.region_data is None \
-                or context.region_data.view_perspective != 'CAMERA':
+        area = context.area
+        region = next((r for r in area.regions if r.type == 'WINDOW'), None) if area is not None else None
+        rv3d = getattr(area.spaces.active, "region_3d", None) if area is not None and area.type == 'VIEW_3D' else None
+        if region is None or rv3d is None or rv3d.view_perspective != 'CAMERA':
             self.report({'ERROR'}, "look through a view's camera first (Numpad 0 or 'Look Through View')")
             return {'CANCELLED'}
+        # the sidebar button runs this in the UI region: events are mapped to the main region below
+        self._region, self._rv3d = region, rv3d
         st = context.scene.mocap
         self._view = None
         for v in st.views:
@@ -135,22 +139,30 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
         context.area.header_text_set(f"View {v.name}: click to place {name} ({n}/{len(v.landmarks)} placed) — "
                                      f"drag to move, Del removes, Esc leaves")
 
+    def _mouse(self, event):
+        """Cursor in the main 3D View region's coordinates, or None outside that region."""
+        r = self._region
+        x, y = event.mouse_x - r.x, event.mouse_y - r.y
+        return (x, y) if 0 <= x < r.width and 0 <= y < r.height else None
+
     def _pixel(self, context, event):
-        frame = views_io.camera_frame_in_region(context.scene, self._view.camera, context.region,
-                                                context.region_data)
-        if frame is None:
+        """(photo pixel (2,), camera frame) under the cursor, or (None, None)."""
+        m = self._mouse(event)
+        frame = views_io.camera_frame_in_region(context.scene, self._view.camera, self._region, self._rv3d)
+        if frame is None or m is None:
             return None, None
         size = views_io.view_size(self._view)
-        return region_to_pixel((event.mouse_region_x, event.mouse_region_y), frame, size), frame
+        return region_to_pixel(m, frame, size), frame
 
     def _hit(self, frame, event):
         """Index of the landmark (placed or predicted) under the cursor, or -1."""
         v = self._view
         idx = [i for i, lm in enumerate(v.landmarks) if lm.state != 'MISSING']
-        if not idx:
+        m = self._mouse(event)
+        if not idx or m is None:
             return -1
         pts = pixel_to_region([(v.landmarks[i].x, v.landmarks[i].y) for i in idx], frame, views_io.view_size(v))
-        k = nearest(pts, (event.mouse_region_x, event.mouse_region_y), PICK_RADIUS_PX)
+        k = nearest(pts, m, PICK_RADIUS_PX)
         return idx[k] if k >= 0 else -1
 
     def _finish(self, context):
@@ -200,7 +212,9 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
                 return {'RUNNING_MODAL'}
         if event.type in {'DEL', 'X', 'BACK_SPACE'} and event.value == 'PRESS':
             _, frame = self._pixel(context, event)
-            hit = self._hit(frame, event) if frame is not None else -1
+            if frame is None:
+                return {'PASS_THROUGH'}
+            hit = self._hit(frame, event)
             i = hit if hit >= 0 else st.active_landmark_index
             if 0 <= i < len(v.landmarks):
                 views_io.clear_landmark(v, v.landmarks[i].name)

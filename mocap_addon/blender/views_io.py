@@ -700,3 +700,39 @@ def export_capture(scene, path):
         raise MocapError("no views to export; add a view first")
     jobs.write_capture(_abspath(path), cap)
     return cap
+
+
+# ---------------------------------------------------------------------- calibration results
+def store_calibration(scene, cams, points=None, view_errors=None, landmark_errors=None, focal_estimated=False):
+    """Write a calibration back to the scene (the build operator and the batch CLI share this).
+
+    Parameters
+    ----------
+    cams : dict view name -> engine Camera (solved); each view's camera object is updated in place
+        (``mocap_view`` / ``mocap_size`` kept) and the view marked ``calibrated``.
+    points : dict landmark name -> (3,) world metres -> ``Scene.mocap.points3d``.
+    view_errors : dict view name -> mean reprojection error (px) -> ``view.reprojection_error_px``;
+        their mean -> ``Scene.mocap.calibration_error_px``.
+    landmark_errors : dict view name -> {landmark: px} -> ``landmark.error_px``.
+    focal_estimated : bool -> ``Scene.mocap.focal_estimated``.
+    """
+    st = _state(scene)
+    targets = [(find_view(scene, name)[1], cam) for name, cam in cams.items()]  # validate names first
+    for view, cam in targets:
+        obj = update_view_camera(scene, view, camera=cam)
+        if np.any(cam.dist):
+            obj["mocap_dist"] = [float(x) for x in cam.dist]
+        view.calibrated = True
+    view_errors = view_errors or {}
+    for v in st.views:
+        if v.name in view_errors:
+            v.reprojection_error_px = float(view_errors[v.name])
+        for lm in v.landmarks:
+            e = (landmark_errors or {}).get(v.name, {}).get(lm.name)
+            if e is not None:
+                lm.error_px = float(e)
+    errs = [float(e) for e in view_errors.values()]
+    st.calibration_error_px = float(np.mean(errs)) if errs else -1.0
+    st.focal_estimated = bool(focal_estimated)
+    if points is not None:
+        set_points3d(scene, points)

@@ -219,16 +219,18 @@ def test_modal_click_drag_delete_esc(scene):
     win = Matrix(((fw / rw, 0, 0, 0), (0, fh / rh, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1))) @ P
     headers = []
     area = SimpleNamespace(type='VIEW_3D', header_text_set=headers.append, tag_redraw=lambda: None)
-    ctx = SimpleNamespace(scene=scene, region=SimpleNamespace(width=rw, height=rh), area=area,
-                          region_data=SimpleNamespace(perspective_matrix=win @ obj.matrix_world.inverted(),
-                                                      view_perspective='CAMERA'))
-    fake = SimpleNamespace(_view=v, _drag=None)
-    for name in ("_pixel", "_hit", "_status", "_finish"):
+    # the main region sits at window (100, 50); the operator may have been started from the sidebar
+    region = SimpleNamespace(x=100, y=50, width=rw, height=rh, type='WINDOW')
+    rv3d = SimpleNamespace(perspective_matrix=win @ obj.matrix_world.inverted(), view_perspective='CAMERA')
+    ctx = SimpleNamespace(scene=scene, region=SimpleNamespace(x=700, y=50, width=60, height=rh), area=area,
+                          region_data=None)
+    fake = SimpleNamespace(_view=v, _drag=None, _region=region, _rv3d=rv3d)
+    for name in ("_mouse", "_pixel", "_hit", "_status", "_finish"):
         setattr(fake, name, types.MethodType(getattr(Op, name), fake))
 
     def ev(t, value='PRESS', px=None):
         x, y = (0, 0) if px is None else (40 + (px[0] + 0.5) * s, 30 + fh - (px[1] + 0.5) * s)
-        return SimpleNamespace(type=t, value=value, mouse_region_x=x, mouse_region_y=y)
+        return SimpleNamespace(type=t, value=value, mouse_x=x + 100, mouse_y=y + 50)
 
     st.active_landmark_index = 0
     assert Op.modal(fake, ctx, ev('LEFTMOUSE', px=(20.0, 30.0))) == {'RUNNING_MODAL'}
@@ -250,7 +252,37 @@ def test_modal_click_drag_delete_esc(scene):
     Op.modal(fake, ctx, ev('DEL', px=(100.0, 50.0)))
     assert _lm(v, "nose_tip").state == 'MISSING' and head.state == 'PLACED'
     # a click outside the photo passes through (navigation) and places nothing
-    out = SimpleNamespace(type='LEFTMOUSE', value='PRESS', mouse_region_x=5, mouse_region_y=5)
+    out = SimpleNamespace(type='LEFTMOUSE', value='PRESS', mouse_x=105, mouse_y=55)
     assert Op.modal(fake, ctx, out) == {'PASS_THROUGH'}
+    sidebar = SimpleNamespace(type='LEFTMOUSE', value='PRESS', mouse_x=720, mouse_y=100)  # outside the region
+    assert Op.modal(fake, ctx, sidebar) == {'PASS_THROUGH'}
+    assert sum(lm.state == 'PLACED' for lm in v.landmarks) == 1
     assert Op.modal(fake, ctx, ev('MIDDLEMOUSE')) == {'PASS_THROUGH'}
     assert Op.modal(fake, ctx, ev('ESC')) == {'FINISHED'} and headers[-1] is None
+
+
+def test_store_calibration_then_predict(scene, tmp_path):
+    """The build step's write-back (store_calibration) feeds prediction and the status lines."""
+    from mocap_addon.camera import Camera, look_at, make_K
+    vio = U.submodule("mocap_addon.blender.views_io")
+    cams = U.submodule("mocap_addon.blender.cameras")
+    bpy.ops.mocap.add_view(filepath=_png(tmp_path / "cam2.png", 120, 160))
+    solved = {}
+    for v, c in zip(scene.mocap.views, ((0.0, -4.0, 1.0), (3.0, -3.0, 1.5))):
+        R, t = look_at(c, (0.0, 0.0, 1.0))
+        solved[v.name] = Camera(make_K(140.0, (v.width, v.height)), R, t, size=(v.width, v.height))
+    with pytest.raises(Exception, match="no view named 'cam9'"):
+        vio.store_calibration(scene, {"cam9": solved["cam1"]})
+    assert not any(v.calibrated for v in scene.mocap.views)
+    vio.store_calibration(scene, solved, points={"wrist_l": (0.3, 0.0, 0.9)}, view_errors={"cam1": 1.0, "cam2": 1.6},
+                          landmark_errors={"cam1": {"chin": 0.7}}, focal_estimated=True)
+    st = scene.mocap
+    assert all(v.calibrated for v in st.views) and st.calibration_error_px == pytest.approx(1.3)
+    assert _lm(st.views[0], "chin").error_px == pytest.approx(0.7)
+    got = cams.camera_from_blender(st.views[1].camera)
+    assert np.allclose(got.R, solved["cam2"].R, atol=1e-6) and got.size == (120, 160)
+    assert st.views[1].camera["mocap_view"] == "cam2"
+    bpy.ops.mocap.predict_landmarks()
+    exp = solved["cam2"].project(np.array([[0.3, 0.0, 0.9]]))[0]
+    w = _lm(st.views[1], "wrist_l")
+    assert w.state == 'PREDICTED' and (w.x, w.y) == pytest.approx(tuple(exp), abs=1e-3)

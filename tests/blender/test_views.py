@@ -221,3 +221,12 @@ def test_region_pixel_conversion_matches_blender_projection(scene, tmp_path):
         uv = region_to_pixel(reg, frame, size)
         assert np.abs(uv - cam.project(X)).max() < 0.01
         assert np.abs(pixel_to_region(uv, frame, size) - reg).max() < 1e-9
+
+
+def test_ui_rename_keeps_names_unique(scene, tmp_path):
+    for n in ("c1", "c2"):
+        bpy.ops.mocap.add_view(filepath=_png(tmp_path / f"{n}.png"))
+    v = scene.mocap.views[1]
+    v.name = "c1"  # what typing in the list does
+    assert v.name == "c1.001" and v.camera["mocap_view"] == "c1.001"
+    assert scene.mocap.views[0].name == "c1"
