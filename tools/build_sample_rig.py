@@ -105,7 +105,16 @@ def main():
     wv = np.take_along_axis(W, order, axis=1)
     wv /= wv.sum(axis=1, keepdims=True)
 
-    landmarks = pick_landmarks(verts, heads, tails, W, planes)
+    # distal thumb / middle-finger bones of the full skeleton (merged into wrist.L above): their
+    # vertices and directions give the digit tips
+    digits = {}
+    for key, bone in (("thumb", "finger1-3.L"), ("middle", "finger3-3.L")):
+        wv_b = np.zeros(len(verts_all))
+        pairs = np.array(wts[bone])
+        wv_b[pairs[:, 0].astype(int)] = pairs[:, 1]
+        h, t = joint_pos(bones[bone]["head"]), joint_pos(bones[bone]["tail"])
+        digits[key] = (wv_b[used] > 0.5, h, t)
+    landmarks = pick_landmarks(verts, heads, tails, W, planes, digits)
 
     # macro targets, restricted to body verts, metres in Blender axes
     tz = np.load(os.path.join(SRC, "targets_macro.npz"), allow_pickle=True)
@@ -136,7 +145,7 @@ def main():
         print("  %-14s %6d  %s" % (k, v, np.round(verts[v], 3)))
 
 
-def pick_landmarks(V, heads, tails, W, planes):
+def pick_landmarks(V, heads, tails, W, planes, digits):
     """Geometric rules on the rest mesh; left side picked, right side mirrored (x -> -x).
 
     Checked by eye in the 4-side renders of ``tests/blender/test_sample_rig.py`` (artifacts/).
@@ -203,9 +212,10 @@ def pick_landmarks(V, heads, tails, W, planes):
     hand = on_part(["wrist.L"])
     hand_dir = t("wrist.L") - wr
     hand_dir /= np.linalg.norm(hand_dir)
-    # finger tip: farthest hand vertex along the hand direction; thumb tip: farthest forward (-Y)
-    L["finger_tip_l"] = extreme(hand, hand_dir)
-    L["thumb_tip_l"] = extreme(hand & ((V - wr) @ hand_dir > 0.03), [0, -1, 0])
+    # digit tips: the farthest vertex of the distal thumb / middle-finger phalanx along it
+    for name, key in (("thumb_tip_l", "thumb"), ("finger_tip_l", "middle")):
+        mask, h, t = digits[key]
+        L[name] = extreme(hand & mask, (t - h) / np.linalg.norm(t - h))
     chest = on_part(["spine01", "spine02", "clavicle.L"]) & (V[:, 0] > 0.05)
     nip_z = j("spine01")[2] - 0.06
     L["nipple_l"] = extreme(chest & (np.abs(V[:, 2] - nip_z) < 0.05) & (V[:, 0] < 0.14), [0, -1, 0])
