@@ -81,33 +81,56 @@ def winding_number(points, verts, faces):
     return out
 
 
-def self_intersections(verts, faces, max_pairs=20_000_000):
+def self_intersections(verts, faces, max_pairs=50_000_000):
     """Pairs of non-adjacent triangles that intersect: (K, 2) int face indices.
 
-    Broad phase: triangles whose centroids are closer than the sum of their bounding radii
-    (``cKDTree.query_pairs`` at the largest such radius, then filtered); narrow phase: an edge of
-    one triangle pierces the other (segment-triangle test, both ways).
+    Broad phase: triangles' bounding boxes hashed into a uniform 3D grid (cell = twice the median
+    box size), pairs sharing a cell with overlapping boxes; narrow phase: an edge of one triangle
+    pierces the other (segment-triangle test, both ways). Triangles sharing a vertex are skipped.
     """
     V = np.asarray(verts, float)
     F = np.asarray(faces)
     tri = V[F]
-    cen = tri.mean(axis=1)
-    rad = np.linalg.norm(tri - cen[:, None], axis=2).max(axis=1)
-    pairs = cKDTree(cen).query_pairs(2 * rad.max(), output_type="ndarray")
-    if len(pairs) > max_pairs:
+    lo = tri.min(axis=1)
+    hi = tri.max(axis=1)
+    cell = 2.0 * float(np.median(np.max(hi - lo, axis=1)))
+    c_lo = np.floor(lo / cell).astype(np.int64)
+    c_hi = np.floor(hi / cell).astype(np.int64)
+    span = c_hi - c_lo + 1
+    cnt = span.prod(axis=1)
+    t = np.repeat(np.arange(len(F)), cnt)
+    k = np.arange(len(t)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    sx, sy = span[t, 0], span[t, 1]
+    cx = c_lo[t, 0] + k % sx
+    cy = c_lo[t, 1] + (k // sx) % sy
+    cz = c_lo[t, 2] + k // (sx * sy)
+    cx, cy, cz = cx - cx.min(), cy - cy.min(), cz - cz.min()
+    code = (cz * (cy.max() + 1) + cy) * (cx.max() + 1) + cx
+    o = np.argsort(code, kind="stable")
+    code, t = code[o], t[o]
+    start = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
+    gend = np.r_[start[1:], len(code)]
+    grp = np.repeat(np.arange(len(start)), np.diff(np.r_[start, len(code)]))
+    m = gend[grp] - np.arange(len(code)) - 1
+    if m.sum() > max_pairs:
         raise MemoryError("too many candidate pairs")
-    i, j = pairs[:, 0], pairs[:, 1]
-    ok = np.linalg.norm(cen[i] - cen[j], axis=1) <= rad[i] + rad[j]
+    a = np.repeat(np.arange(len(code)), m)
+    b = a + 1 + (np.arange(len(a)) - np.repeat(np.cumsum(m) - m, m))
+    i, j = np.minimum(t[a], t[b]), np.maximum(t[a], t[b])
+    n = len(F)
+    pair = np.unique(i * n + j)
+    i, j = pair // n, pair % n
+    ok = np.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=1)
     i, j = i[ok], j[ok]
     share = np.zeros(len(i), bool)
-    for a in range(3):
-        for b in range(3):
-            share |= F[i, a] == F[j, b]
+    for a_ in range(3):
+        for b_ in range(3):
+            share |= F[i, a_] == F[j, b_]
     i, j = i[~share], j[~share]
     hit = np.zeros(len(i), bool)
-    for (s, t) in ((i, j), (j, i)):
+    for (s_, t_) in ((i, j), (j, i)):
         for e0, e1 in ((0, 1), (1, 2), (2, 0)):
-            hit |= _segment_hits_triangle(tri[s, e0], tri[s, e1], tri[t])
+            hit |= _segment_hits_triangle(tri[s_, e0], tri[s_, e1], tri[t_])
     return np.c_[i[hit], j[hit]]
 
 

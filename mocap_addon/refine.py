@@ -176,6 +176,10 @@ class RefineParams:
     stall_rel: float = 0.01
     max_iterations: int = 800
     rounds: int = 3
+    exclude_parts: tuple = ("hand_l", "hand_r")
+    """Parts never used as deformation centres: the fingers' silhouettes are a tangle of occlusion
+    junctions and thin gaps (unreliable in the sense of 6.3.2); the hands follow the forearms and
+    their landmarks."""
 
 
 @dataclass
@@ -232,6 +236,9 @@ def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None,
     t0 = time.perf_counter()
     faces = rig.faces
     parts = rig.vertex_parts()
+    from .rig import PARTS
+
+    excluded = np.array([PARTS.index(p) for p in params.exclude_parts if p in PARTS], np.int64)
     fixed = np.asarray(list(rig.landmarks.values()) if fixed_vertices is None else fixed_vertices, np.int64)
     verts0 = rig.verts.copy()
     verts = verts0.copy()
@@ -244,6 +251,7 @@ def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None,
         for k, (cam, (ms, cm)) in enumerate(zip(cameras, pairs)):
             ok = cm.reliable & (ms.vertex >= 0)
             ok &= ~np.isin(ms.vertex, fixed)
+            ok &= ~np.isin(ms.part, excluded)
             idx = np.flatnonzero(ok)
             rows_v.append(ms.vertex[idx])
             rows_view.append(np.full(len(idx), k))

@@ -233,16 +233,19 @@ def grabcut_segment(image, model_mask, band_px=None, iterations=4, seed=0):
 def background_difference(image, background, threshold=None):
     """Foreground mask from the colour difference to a clean background plate.
 
-    Returns ``(mask (H, W) uint8, diff (H, W) float32)``; the threshold defaults to Otsu's on the
-    difference.
+    Returns ``(mask (H, W) uint8, diff (H, W) float32)``. The threshold defaults to a robust noise
+    level: the median difference plus 8 MADs (the background is taken to cover most of the frame),
+    at least 12 grey levels.
     """
     import cv2
 
     d = np.linalg.norm(np.asarray(image, np.float32) - np.asarray(background, np.float32), axis=2)
     d = cv2.GaussianBlur(d, (0, 0), 0.7)
     if threshold is None:
-        d8 = np.clip(d, 0, 255).astype(np.uint8)
-        threshold, _ = cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        sub = d[::4, ::4]
+        med = float(np.median(sub))
+        mad = float(np.median(np.abs(sub - med)))
+        threshold = max(med + 8.0 * 1.4826 * mad, 12.0)
     fg = d > float(threshold)
     fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
     return _largest(fg), d

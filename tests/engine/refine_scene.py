@@ -67,15 +67,16 @@ def make_intermediate(generic, true):
     return generic.copy(name="intermediate", verts=out[:V], bone_heads=out[V:V + B], bone_tails=out[V + B:])
 
 
-def make_cameras(size=(480, 640), n=6, radius=3.4, focal=None, seed=0):
-    """``n`` cameras around the origin looking at the body's middle (OpenCV convention)."""
+def make_cameras(size=(480, 640), n=6, radius=3.4, focal=None, seed=0, heights=(1.0, 1.4)):
+    """``n`` cameras around the origin looking at the body's middle (OpenCV convention); camera
+    heights are drawn uniformly in ``heights`` (metres)."""
     rng = np.random.default_rng(seed)
     w, h = size
     focal = focal or 0.82 * h * radius / 1.75
     cams = []
     for k in range(n):
         a = 2 * np.pi * k / n + np.radians(15)
-        c = np.array([radius * np.sin(a), -radius * np.cos(a), 1.0 + 0.4 * rng.random()])
+        c = np.array([radius * np.sin(a), -radius * np.cos(a), heights[0] + (heights[1] - heights[0]) * rng.random()])
         R, t = look_at(c, [0.0, 0.0, 0.88])
         cams.append(Camera(make_K(focal, size), R, t, size, name=f"cam{k + 1}"))
     return cams
@@ -94,3 +95,43 @@ def limb_groups():
 def group_vertices(rig):
     parts = rig.vertex_parts()
     return {g: np.flatnonzero(np.isin(parts, [PARTS.index(p) for p in ps])) for g, ps in limb_groups().items()}
+
+
+def make_photos(masks, seed=0, noise=4.0):
+    """Synthetic photos and clean plates for the masks: (images, plates), (H, W, 3) uint8 RGB.
+
+    Background: cluttered random rectangles and discs over a colour gradient, plus sensor noise.
+    Subject: skin-coloured head/hands band, a striped shirt and dark trousers (screen-space
+    texture inside the mask), composited with the anti-aliased coverage as alpha. Not a renderer:
+    the Cycles renders of the synthetic ground-truth generator are the realistic case.
+    """
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    images, plates = [], []
+    for m in masks:
+        h, w = m.shape
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        bg = np.stack([90 + 60 * xx / w, 110 + 40 * yy / h, 140 - 50 * xx / w], axis=2)
+        for _ in range(40):
+            c = rng.integers(20, 235, 3).tolist()
+            x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
+            if rng.random() < 0.5:
+                cv2.rectangle(bg, (x0, y0), (x0 + int(rng.integers(10, 120)), y0 + int(rng.integers(10, 120))), c, -1)
+            else:
+                cv2.circle(bg, (x0, y0), int(rng.integers(5, 50)), c, -1)
+        a = m.astype(np.float32) / 255.0
+        ys = np.flatnonzero(a.max(axis=1) > 0.5)
+        top, bot = ys[0], ys[-1]
+        v = (yy - top) / max(bot - top, 1)
+        skin = np.array([205, 160, 130], np.float32)
+        shirt = np.stack([60 + 120 * (np.sin(yy / 3.0) > 0), 90 + 0 * yy, 170 - 60 * (np.sin(yy / 3.0) > 0)], axis=2)
+        trousers = np.stack([50 + 0 * yy, 60 + 10 * np.sin(xx / 2.0), 80 + 0 * yy], axis=2)
+        fg = np.where((v < 0.14)[..., None], skin, np.where((v < 0.5)[..., None], shirt, trousers))
+        shade = (0.75 + 0.25 * np.cos(xx / 25.0))[..., None]
+        fg = fg * shade
+        plate = bg + rng.normal(0, noise, bg.shape)
+        img = a[..., None] * fg + (1 - a[..., None]) * bg + rng.normal(0, noise, bg.shape)
+        images.append(np.clip(img, 0, 255).astype(np.uint8))
+        plates.append(np.clip(plate, 0, 255).astype(np.uint8))
+    return images, plates
