@@ -85,6 +85,11 @@ def test_landmark_anatomy_order(rig):
     assert y["nose_tip"] < y["ear_l"] and y["c7"] > y["jugular_notch"] and y["sacrum"] > y["navel"]
     assert y["toe_l"] < y["ankle_l"] < y["heel_l"] + 0.02 and y["heel_l"] > y["toe_l"] + 0.15
     assert y["knee_l"] < y["heel_l"]  # patella in front
+    # thumb tip: a separate digit, nearer the wrist than the middle finger's tip
+    P = {n: rig.verts[i] for n, i in rig.landmarks.items()}
+    d = np.linalg.norm
+    assert d(P["thumb_tip_l"] - P["finger_tip_l"]) > 0.06
+    assert d(P["thumb_tip_l"] - P["wrist_l"]) < d(P["finger_tip_l"] - P["wrist_l"])
     # navel about 3/5 of the height; nipples 11-24 cm apart (the base mesh is androgynous: 14 cm)
     h = rig.height()
     assert 0.55 < z["navel"] / h < 0.63, z["navel"] / h
