@@ -163,7 +163,7 @@ def _cycles_frames(rig, cams, poses, tmp):
     mat = ss.body_material(seed=1)
     ss.build_lights(col, seed=2, subject_height=rig.height())
     ss.setup_world(scene)
-    ss.setup_cycles(scene, samples=8, denoise=False, threads=2)
+    ss.setup_cycles(scene, samples=16, denoise=False, threads=2)
     scene.render.resolution_percentage = 100
     out = []
     me = bpy.data.meshes.new("g_subject")
@@ -201,8 +201,8 @@ def test_criterion_minimal_at_true_pose_on_cycles_images(rig, artifacts):
     from mocap_addon.blender.gpu_render import GPUPartRenderer
 
     size = (200, 150)
-    cams = [_cam([1.2, -2.2, 1.4], [0.3, 0.0, 1.15], size, 230.0, "c1"),
-            _cam([-0.6, -2.4, 1.7], [0.3, 0.0, 1.15], size, 230.0, "c2")]
+    cams = [_cam([1.4, -2.0, 1.5], [0.35, 0.0, 1.15], size, 400.0, "c1"),
+            _cam([-0.4, -2.3, 1.8], [0.35, 0.0, 1.15], size, 400.0, "c2")]
     ua, fa = rig.role_bones("upper_arm_l"), rig.role_bones("forearm_l")
     pose0 = identity_pose(rig)
     true = {"ua": np.radians(25.0), "fa": np.radians(35.0)}
