@@ -8,7 +8,9 @@ Property names (stable; other operators read them — keep backward compatible):
       .mesh                Object (MESH) — the mesh it deforms; landmark vertices live in its custom
                            property ``mocap_landmarks`` (JSON string or dict: name -> vertex index)
       .roles[]             MOCAP_PG_role: .name (role, e.g. "upper_arm_l"), .bones (comma-separated
-                           ordered bone names, "" = unmapped), .auto (True if resolved automatically)
+                           ordered bone names, "" = unmapped), .auto (True if resolved automatically).
+                           Every edit is mirrored to the armature's ``mocap_roles`` ID property (JSON
+                           role -> [bones]) that ``scene_io.resolve_roles`` / ``rig_from_objects`` read.
       .active_role_index   int
       # Views (one per photo / physical camera)
       .views[]             MOCAP_PG_view (see below)
@@ -58,7 +60,11 @@ Property names (stable; other operators read them — keep backward compatible):
                            export reproduces it; internal.
 
 Helpers: :func:`ensure_roles`, :func:`ensure_landmarks`, :func:`active_view`, :func:`view_by_name`,
-:func:`landmark_entry`, :func:`role_bones`.
+:func:`landmark_entry`, :func:`role_bones`.  Writers for other steps live in the bridge:
+``views_io.store_calibration(scene, cams, points, view_errors, landmark_errors, focal_estimated)``
+(build -> cameras, ``calibrated``, errors, ``points3d``), ``views_io.set_points3d``,
+``views_io.scene_to_capture(scene) -> jobs.Capture`` (the scene's views/landmarks as plain data),
+``model_io.pick_model / refresh_roles / set_role``.
 """
 import bpy
 
