@@ -14,8 +14,7 @@ bpy = pytest.importorskip("bpy")
 from mathutils import Matrix  # noqa: E402
 
 from mocap_addon import skeleton  # noqa: E402
-from mocap_addon.blender import cameras, rig_builder, scene_io  # noqa: E402
-from mocap_addon.camera import Camera, look_at, make_K  # noqa: E402
+from mocap_addon.blender import look, rig_builder, scene_io  # noqa: E402
 from mocap_addon.errors import MocapError  # noqa: E402
 from mocap_addon.rig import LANDMARKS, Rig, load_sample_rig  # noqa: E402
 
@@ -269,69 +268,33 @@ def test_add_sample_rig_operator():
             bpy.utils.unregister_class(op_cls)
 
 
-def _marker_material(name, rgba):
-    mat = bpy.data.materials.new(name)
-    mat.diffuse_color = rgba
-    return mat
-
-
 def test_render_four_sides(rig, artifacts):
     """Workbench renders of the rig from front/back/left/right with the landmarks as coloured balls
     (magenta = subject's left, blue = right, green = midline) to artifacts/sample_rig_<side>.png; the
-    engine's projection of each landmark visible from the front lands on its ball's colour."""
+    engine's projection of each landmark facing a camera lands on its ball's colour (so a wrong
+    landmark side, a mirrored camera or a flipped image fails)."""
     scene = _fresh()
     arm, mesh = rig_builder.add_sample_rig(scene)
-    arm.hide_render = True
-    mats = {k: _marker_material(k, c) for k, c in (("l", (1, 0, 1, 1)), ("r", (0, 0.2, 1, 1)),
-                                                   ("m", (0, 1, 0, 1)))}
-    col = bpy.data.collections.new("markers")
-    scene.collection.children.link(col)
-    for name, v in rig.landmarks.items():
-        bpy.ops.mesh.primitive_uv_sphere_add(radius=0.012, segments=12, ring_count=6,
-                                             location=tuple(rig.verts[v]))
-        ball = bpy.context.active_object
-        ball.name = f"lm_{name}"
-        ball.data.materials.append(mats[name[-1] if name[-2:] in ("_l", "_r") else "m"])
-    shading = scene.display.shading
-    scene.render.engine = 'BLENDER_WORKBENCH'
-    shading.light = 'STUDIO'
-    shading.color_type = 'MATERIAL'
-    scene.render.film_transparent = False
-    scene.world = bpy.data.worlds.new("bg")
-    scene.world.color = (0.03, 0.03, 0.05)
-    size = (300, 500)
-    centre = np.array([0.0, 0.0, 0.86])
-    views = {"front": (0, -4.5), "back": (0, 4.5), "left": (4.5, 0), "right": (-4.5, 0)}
-    out = {}
-    for label, (x, y) in views.items():
-        R, t = look_at(centre + [x, y, 0.2], centre)
-        cam = Camera(make_K(1150.0, size), R, t, size=size, name=label)
-        obj = cameras.camera_to_blender(cam, f"look_{label}", scene=scene, set_resolution=True)
-        scene.camera = obj
-        path = os.path.join(artifacts, f"sample_rig_{label}.png")
-        scene.render.filepath = path
-        bpy.ops.render.render(write_still=True)
-        assert os.path.getsize(path) > 1000
-        out[label] = (cam, path)
-    # landmarks facing each camera land on their ball's colour at the engine's projection
+    look.add_landmark_markers({n: rig.verts[v] for n, v in rig.landmarks.items()}, radius=0.012)
+    out = look.render_four_sides(scene, artifacts, prefix="sample_rig")
     facing = {"front": ["nose_tip", "chin", "jugular_notch", "navel", "nipple_l", "nipple_r", "shoulder_l",
                         "knee_l", "knee_r", "toe_l"],
               "left": ["ear_l", "elbow_l", "hip_l", "ankle_l", "shoulder_l"],
               "right": ["ear_r", "elbow_r", "hip_r", "ankle_r"],
               "back": ["c7", "sacrum", "heel_l", "heel_r"]}
     bad = []
-    for label, names in facing.items():
-        cam, path = out[label]
-        img = bpy.data.images.load(path)
-        w, h = img.size
-        px = np.array(img.pixels[:], dtype=np.float32).reshape(h, w, 4)[::-1, :, :3]  # row 0 = top
+    for side, names in facing.items():
+        cam, path = out[side]
+        assert os.path.getsize(path) > 1000
+        px = look.read_png_rgb(path)
+        assert px.shape == (cam.size[1], cam.size[0], 3)
         uv = cam.project(rig.landmark_positions(names))
         for name, (u, v) in zip(names, np.round(uv).astype(int)):
             r, g, b = px[v, u]
             # skin is r > g > b; the balls are magenta (left), blue (right), green (midline)
-            kind = name[-1] if name[-2:] in ("_l", "_r") else "m"
-            want = {"l": min(r, b) > g + 0.1, "r": b > max(r, g) + 0.1, "m": g > max(r, b) + 0.1}[kind]
+            want = {"l": min(r, b) > g + 0.1, "r": b > max(r, g) + 0.1,
+                    "m": g > max(r, b) + 0.1}[look.marker_kind(name)]
             if not want:
-                bad.append((label, name, (u, v), np.round([r, g, b], 2).tolist()))
+                bad.append((side, name, (u, v), np.round([r, g, b], 2).tolist()))
     assert not bad, f"landmark balls not where the engine projects them: {bad}"
     assert set(rig.landmarks) == set(LANDMARKS)
