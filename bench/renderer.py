@@ -1,0 +1,145 @@
+"""Bench: criterion evaluations per second of the GPU puppet renderer (thesis 7.7-7.8.2).
+
+Run:  .venv/bin/python bench/renderer.py [--seconds 3] [--batch 64] [--cycles]
+
+Scene: the sample MakeHuman body, whole and textured (the rest of the body is there as occluder),
+two views of 640x480, searching the left upper arm (its forearm and hand ride along as occluders).
+Hypotheses are an annealing-like population: random shoulder/elbow rotations (sigma 12 deg) around
+the current pose. The real frames are this renderer's image of a slightly different pose plus
+noise; with ``--cycles`` textures and frames are Cycles renders (slow: minutes on 2 CPU cores).
+Appearance does not change the speed.
+
+Printed, all measured in this run on the same machine and GPU:
+
+* thesis-faithful: per evaluation and view, the full puppet over the full frame rendered, colour
+  and labels read back, eq. 7.6 computed on the CPU (the thesis's loop, 7.7);
+* single: ``GPUPartRenderer.evaluate`` one hypothesis per call (static body once per part, only
+  the moving part rendered in a tight tile, GPU reduction, tiny read-back);
+* batched: ``evaluate`` of ``--batch`` hypotheses per call (one pass);
+
+as evaluations per second and as ratios to the thesis-faithful path, plus the thesis's published
+180/s (GeForce 6600) for reference. Runs unchanged on an NVIDIA EGL machine.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+THESIS_EVALS_PER_S = 180.0
+
+
+def _rate(fn, n_per_call, seconds):
+    fn()  # warm-up (shader compile, allocations)
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += n_per_call
+        dt = time.perf_counter() - t0
+        if dt >= seconds:
+            return n / dt
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3.0, help="wall time per measurement")
+    ap.add_argument("--batch", type=int, default=64, help="hypotheses per batched call")
+    ap.add_argument("--population", type=int, default=256, help="hypotheses cycled through")
+    ap.add_argument("--cycles", action="store_true", help="Cycles-rendered textures and frames")
+    ap.add_argument("--lod-cell", type=float, default=0.01, help="renderer LOD cell (m); 0 = full mesh")
+    args = ap.parse_args(argv)
+
+    import bpy  # noqa: F401
+
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+    from mocap_addon.camera import Camera, look_at, make_K
+    from mocap_addon.rig import PARTS, load_sample_rig
+    from mocap_addon.skeleton import axis_angle, identity_pose
+
+    rig = load_sample_rig()
+    size = (640, 480)
+    cams = []
+    for name, c in (("cam1", [0.9, -3.3, 1.3]), ("cam2", [-1.6, -2.9, 1.5])):
+        R, t = look_at(c, [0.0, 0.0, 0.9])
+        cams.append(Camera(make_K(640.0, size), R, t, size, name=name))
+    rng = np.random.default_rng(0)
+    pose = identity_pose(rig)
+    ua = rig.role_bones("upper_arm_l")
+    fa = rig.role_bones("forearm_l")
+    true = pose.copy()
+    true[ua[0]] = axis_angle([1, 0, 0], np.radians(20))
+    true[fa[0]] = axis_angle([1, 0, 0], np.radians(30))
+
+    t0 = time.perf_counter()
+    r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=args.lod_cell)
+    if args.cycles:
+        import tempfile
+
+        sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests", "blender"))
+        from test_renderer import _cycles_frames
+
+        with tempfile.TemporaryDirectory() as tmp:
+            f0, f1 = _cycles_frames(rig, cams, [pose, true], tmp)
+        r.learn_textures(f0, pose)
+    else:
+        tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
+        r.learn_textures(tex, pose)
+        f1 = {}
+        for v, c in enumerate(cams):
+            img = r.render(true, v)[0].astype(np.int16) + rng.integers(-8, 9, (size[1], size[0], 3))
+            f1[c.name] = np.clip(img, 0, 255).astype(np.uint8)
+    r.set_frame(f1)
+    setup_s = time.perf_counter() - t0
+
+    P = np.repeat(pose[None], args.population, 0)
+    for k in range(args.population):
+        for b, s in ((ua[0], 0.21), (fa[0], 0.21)):
+            a = rng.normal(0, s, 3)
+            P[k, b] = true[b] @ axis_angle(a, np.linalg.norm(a))
+    t0 = time.perf_counter()
+    r.begin_part(ua, pose)
+    begin_ms = 1000 * (time.perf_counter() - t0)
+    mask = [PARTS.index("upper_arm_l")]
+
+    it = {"i": 0}
+
+    def nxt(n):
+        i = it["i"]
+        it["i"] = (i + n) % (args.population - n)
+        return P[i:i + n]
+
+    faithful = _rate(lambda: r.evaluate_faithful(nxt(1), mask), 1, args.seconds)
+    single = _rate(lambda: r.evaluate(nxt(1)), 1, args.seconds)
+    batched = _rate(lambda: r.evaluate(nxt(args.batch)), args.batch, args.seconds)
+    # agreement of the fast path with the faithful one on the same hypotheses
+    Q = P[:16]
+    fast, ref = r.evaluate(Q), r.evaluate_faithful(Q, mask)
+    agree = np.nanmax(np.abs(fast.error - ref.error))
+    same_px = bool(np.array_equal(fast.visible, ref.visible))
+
+    p = r._part
+    print(f"renderer bench — GPU: {r.renderer_name}")
+    print(f"scene: sample body {len(rig.verts)} verts, {r.n_faces} triangles rendered (lod_cell {args.lod_cell} m), "
+          f"2 views {size[0]}x{size[1]}, {'Cycles' if args.cycles else 'noise'} textures; part upper_arm_l: "
+          f"{p['n_moving_faces']} moving / {p['n_static_faces']} static triangles; "
+          f"ROIs {[v['roi'] for v in p['views']]}")
+    print(f"setup {setup_s:.2f} s, begin_part (static body render) {begin_ms:.1f} ms")
+    print(f"{'path':<36}{'eval/s':>10}{'x faithful':>12}")
+    for name, v in (("thesis-faithful (full frame, CPU E)", faithful), ("single (part only, GPU reduce)", single),
+                    (f"batched ({args.batch} per pass)", batched)):
+        print(f"{name:<36}{v:>10.1f}{v / faithful:>12.1f}")
+    print(f"thesis (GeForce 6600, published)    {THESIS_EVALS_PER_S:>10.1f}{THESIS_EVALS_PER_S / faithful:>12.1f}")
+    print(f"goals on 2-core llvmpipe: batched >= 2000/s ({'met' if batched >= 2000 else 'NOT met'}), "
+          f"single >= 600/s ({'met' if single >= 600 else 'NOT met'})")
+    print(f"fast vs faithful on 16 hypotheses: max |error diff| {agree:.3f} (0..255 units), "
+          f"identical visible pixel counts: {same_px}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
