@@ -7,7 +7,7 @@ What it does
 ------------
 * keeps the ``body`` group of ``base.obj`` only (13,380 vertices, quads, UVs), drops helpers;
 * converts decimetres, +Y up, facing +Z to metres, Z up, facing -Y, feet on z = 0;
-* reduces the 163-bone default skeleton to a 37-bone body skeleton (fingers, toes, face, breasts
+* reduces the 163-bone default skeleton to a 36-bone body skeleton (fingers, toes, face, breasts
   merged into their nearest kept ancestor); joints = mean of their vertex lists (helpers included);
 * merges skin weights of dropped bones into the kept ancestor and normalises them;
 * stores each kept bone's rotation plane (3 joint positions) for hinge axes;

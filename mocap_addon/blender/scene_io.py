@@ -284,6 +284,11 @@ def _deform_armature(mesh_obj):
     return None
 
 
+def deform_armature(mesh_obj):
+    """The armature object deforming ``mesh_obj`` (Armature modifier, else armature parent), or None."""
+    return _deform_armature(mesh_obj)
+
+
 def _sorted_bones(bones):
     """Bones ordered parents before children: the given order when it already is, else depth first."""
     seen, ok = set(), True
