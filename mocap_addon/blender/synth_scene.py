@@ -163,7 +163,7 @@ def body_material(skin_rgb=(0.75, 0.55, 0.45), seed=0, name="Synth Body"):
         chk.inputs["Color2"].default_value = _rgba(cb)
         return chk.outputs["Color"]
 
-    sleeve_col = limb_checker(12.0, 6.0, shirt_b * 0.9, (0.92, 0.92, 0.88))
+    sleeve_col = limb_checker(9.0, 4.0, np.clip(shirt_a * 0.6, 0, 1), (0.9, 0.85, 0.3))
     stripe = _math(nt, 'MULTIPLY', _math(nt, 'GREATER_THAN', ang, 0.15), _math(nt, 'LESS_THAN', ang, 0.75))
     sleeve_col = _mix(nt, stripe, sleeve_col, (0.95, 0.1, 0.05, 1.0))
     stripe2 = _math(nt, 'MULTIPLY', _math(nt, 'GREATER_THAN', ang, -2.2), _math(nt, 'LESS_THAN', ang, -1.9))
@@ -347,8 +347,8 @@ def setup_cycles(scene, samples=12, denoise=True, threads=None):
     cy.device = 'CPU'
     cy.samples = int(samples)
     cy.use_adaptive_sampling = False
-    cy.max_bounces = 3
-    cy.diffuse_bounces = 2
+    cy.max_bounces = 2
+    cy.diffuse_bounces = 1
     cy.glossy_bounces = 1
     cy.transmission_bounces = 0
     cy.volume_bounces = 0
@@ -362,6 +362,10 @@ def setup_cycles(scene, samples=12, denoise=True, threads=None):
     cy.use_denoising = bool(denoise and has_oidn)
     if cy.use_denoising:
         cy.denoiser = 'OPENIMAGEDENOISE'
+        cy.denoising_input_passes = 'RGB_ALBEDO'
+        cy.denoising_prefilter = 'FAST'
+    if hasattr(cy, "use_light_tree"):
+        cy.use_light_tree = False
     scene.render.use_persistent_data = True
     if threads:
         scene.render.threads_mode = 'FIXED'

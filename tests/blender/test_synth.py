@@ -1,0 +1,233 @@
+"""Synthetic ground truth (issue #3): the truth agrees with what Cycles rendered.
+
+One small data set (6 stills at 180x144, 8 video frames at 160x128, 4 samples) is rendered once into
+``artifacts/synth_test`` and reused (cache keyed by the parameters).
+"""
+import json
+import os
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from mocap_addon import jobs  # noqa: E402
+from mocap_addon.angles import pose_from_angles  # noqa: E402
+from mocap_addon.camera import Camera  # noqa: E402
+from mocap_addon.rig import load_sample_rig  # noqa: E402
+from mocap_addon.skeleton import skin  # noqa: E402
+
+STILL = (180, 144)
+PARAMS = dict(preset="big_man", seed=0, stills=dict(size=STILL), video=dict(frames=8, scale=160 / 180),
+              samples=4, noise_px=0.0)
+
+
+@pytest.fixture(scope="module")
+def data(artifacts):
+    from mocap_addon.blender import synth
+
+    paths = synth.generate(os.path.join(artifacts, "synth_test"), **PARAMS)
+    with open(paths["truth"]) as fh:
+        truth = json.load(fh)
+    npz = dict(np.load(paths["mesh"]))
+    return paths, truth, npz
+
+
+def _cams(truth, key="cameras"):
+    return {n: Camera.from_dict(d, name=n) for n, d in truth[key].items()}
+
+
+def _bvh(verts, faces):
+    from mathutils.bvhtree import BVHTree
+
+    return BVHTree.FromPolygons([tuple(v) for v in verts.astype(float)], [tuple(f) for f in faces.tolist()])
+
+
+def _subject(npz):
+    g = load_sample_rig()
+    return g.copy(name="subject", verts=npz["rest_verts"].astype(float), bone_heads=npz["rest_heads"],
+                  bone_tails=npz["rest_tails"])
+
+
+def test_job_files_are_valid_and_consistent(data):
+    paths, truth, npz = data
+    cap = jobs.load_capture(paths["capture"])
+    take = jobs.load_take(paths["take"])
+    cams = _cams(truth)
+    assert cap.view_names == [f"cam{i}" for i in range(1, 7)] and set(cams) == set(cap.view_names)
+    for v in cap.views:
+        assert v.size == STILL and os.path.exists(v.mask)
+        assert v.focal_px == pytest.approx(cams[v.name].focal)
+        assert 6 <= len(v.landmarks) and set(v.landmarks) == set(truth["still"]["landmarks_2d"][v.name])
+    assert (take.frame_start, take.frame_end) == (1, 8)
+    for tv in take.views:
+        assert tv.name in cams and os.path.exists(tv.frame_path(8, 25.0))
+        assert jobs.image_size(tv.frame_path(1, 25.0)) == (160, 128)
+        assert len(tv.landmarks) >= 6
+    assert npz["frame_verts"].shape == (8, 13380, 3)
+
+
+def test_hidden_landmarks_are_the_occluded_ones(data):
+    _, truth, _ = data
+    cams = _cams(truth)
+    # the view most nearly from the front / behind the figure (it faces -Y)
+    front = max(cams, key=lambda n: cams[n].axis @ [0, 1, 0])
+    back = max(cams, key=lambda n: cams[n].axis @ [0, -1, 0])
+    vis = truth["still"]["landmarks_2d"]
+    assert "navel" in vis[front] and "nose_tip" in vis[front]
+    assert "sacrum" not in vis[front] and "c7" not in vis[front]
+    assert "sacrum" in vis[back] and "navel" not in vis[back] and "nose_tip" not in vis[back]
+
+
+def test_landmark_pixels_land_on_the_surface_point(data):
+    """Ray through each truth pixel hits the posed mesh at the landmark (reprojected <= 0.5 px)."""
+    _, truth, npz = data
+    from mathutils import Vector
+
+    bvh = _bvh(npz["still_verts"], npz["faces"])
+    X3 = truth["still"]["landmarks_3d"]
+    offsets = np.array([[0, 0], [0.25, 0], [-0.25, 0], [0, 0.25], [0, -0.25],
+                        [0.5, 0], [-0.5, 0], [0, 0.5], [0, -0.5]])
+    worst, n = 0.0, 0
+    for name, cam in _cams(truth).items():
+        for lm, uv in truth["still"]["landmarks_2d"][name].items():
+            # silhouette landmarks (finger tips, head top) sit on a grazing edge: the exact ray may
+            # just miss; take the nearest ray within 0.5 px that hits the surface at the landmark
+            err = None
+            for off in offsets:
+                o, d = cam.rays(np.array([uv]) + off)
+                hit = bvh.ray_cast(Vector(o.tolist()), Vector(d[0].tolist()))
+                if hit[0] is not None and np.linalg.norm(np.array(hit[0]) - X3[lm]) < 0.01:
+                    err = np.linalg.norm(cam.project(np.array([hit[0]]))[0] - cam.project(np.array([X3[lm]]))[0])
+                    break
+            assert err is not None, (name, lm)
+            worst, n = max(worst, err), n + 1
+    print(f"{n} visible landmarks: worst reprojection of the surface hit {worst:.3f} px")
+    assert n > 50 and worst <= 0.5
+
+
+def test_landmark_pixels_match_the_cycles_image(data, tmp_path):
+    """Small emissive spheres at the 3D landmarks, rendered by Cycles through the view cameras of
+    the saved scene (4x resolution): their centroids sit on the truth pixels (<= 0.5 px)."""
+    paths, truth, _ = data
+    import cv2
+
+    bpy.ops.wm.open_mainfile(filepath=paths["scene_blend"])
+    scene = bpy.context.scene
+    scene.frame_set(0)
+    for o in scene.objects:
+        o.hide_render = True
+    mat = bpy.data.materials.new("dot")
+    mat.use_nodes = True
+    pts = {}
+    cams = _cams(truth)
+    names = ["nose_tip", "wrist_l", "knee_r", "navel"]
+    for n in names:
+        bpy.ops.mesh.primitive_uv_sphere_add(radius=0.012, location=truth["still"]["landmarks_3d"][n],
+                                             segments=24, ring_count=12)
+        pts[n] = bpy.context.object
+    scene.render.film_transparent = True
+    scene.render.image_settings.color_mode = 'RGBA'
+    scene.cycles.samples = 16
+    scene.cycles.use_denoising = False
+    worst = 0.0
+    for view in ("cam3", "cam5"):
+        cam_obj = next(o for o in scene.objects if o.get("mocap_view") == view and o.type == 'CAMERA')
+        cam = cams[view].scaled(4.0)
+        for n, sph in pts.items():
+            for m, other in pts.items():
+                other.hide_render = m != n
+            from mocap_addon.blender.cameras import use_view_resolution
+            use_view_resolution(scene, cam_obj, make_active=True)
+            scene.render.resolution_percentage = 400
+            out = str(tmp_path / f"{view}_{n}.png")
+            scene.render.filepath = out
+            bpy.ops.render.render(write_still=True)
+            a = cv2.imread(out, cv2.IMREAD_UNCHANGED)[:, :, 3].astype(float)
+            ys, xs = np.nonzero(a > 0)
+            w = a[ys, xs]
+            c4 = np.array([(xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()])
+            want = cam.project(np.array([truth["still"]["landmarks_3d"][n]]))[0]
+            worst = max(worst, np.linalg.norm(c4 - want) / 4.0)  # in still pixels
+    print(f"sphere centroid vs truth pixel: worst {worst:.3f} px")
+    assert worst <= 0.2, worst
+
+
+def test_masks_are_the_subject_through_pixel_centres(data):
+    """Mask pixel == (ray through the pixel centre hits the posed subject), checked by BVH ray casts."""
+    paths, truth, npz = data
+    import cv2
+    from mathutils import Vector
+
+    bvh = _bvh(npz["still_verts"], npz["faces"])
+    rng = np.random.default_rng(0)
+    for name, cam in _cams(truth).items():
+        mask = cv2.imread(os.path.join(paths["dir"], f"{name}_mask.png"), cv2.IMREAD_GRAYSCALE) > 127
+        assert mask.shape == STILL[::-1] and 0.03 < mask.mean() < 0.5
+        edge = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3))) != cv2.erode(mask.astype(np.uint8), np.ones((3, 3)))
+        ys, xs = np.nonzero(edge)
+        pick = rng.choice(len(xs), min(300, len(xs)), replace=False)
+        uv = np.concatenate([np.stack([xs[pick], ys[pick]], 1),
+                             rng.integers(0, STILL, size=(700, 2))]).astype(float)
+        o, d = cam.rays(uv)
+        hits = np.array([bvh.ray_cast(Vector(o.tolist()), Vector(di.tolist()))[0] is not None for di in d])
+        want = mask[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+        # boundary pixels whose centre lies within float noise of an edge may differ; allow 0.5 %
+        print(f"{name}: mask vs ray cast {(hits != want).sum()} / {len(hits)} pixels differ")
+        assert (hits != want).mean() <= 0.005, (name, (hits != want).sum())
+        assert want.sum() > 100  # the sample really contains subject pixels
+
+
+def test_true_angles_reproduce_the_rendered_pose(data):
+    """Per-frame true joint angles -> engine pose -> skin == Blender's evaluated (rendered) mesh."""
+    _, truth, npz = data
+    subj = _subject(npz)
+    ang = truth["frames"]["angles"]
+    for i in range(0, 8, 3):
+        pose = pose_from_angles(subj, {s: {k: v[i] for k, v in a.items()} for s, a in ang.items()})
+        V = skin(subj, pose)
+        assert np.abs(V - npz["frame_verts"][i]).max() < 1e-3
+    V = skin(subj, pose_from_angles(subj, truth["still"]["angles"]))
+    assert np.abs(V - npz["still_verts"]).max() < 1e-3
+    # the arms really move over the take
+    assert np.ptp(ang["l"]["elbow_flexion"]) > 20
+    assert np.abs(npz["frame_verts"][0] - npz["frame_verts"][3]).max() > 0.05
+
+
+def test_video_cameras_are_scaled_still_cameras(data):
+    _, truth, _ = data
+    stills, vids = _cams(truth), _cams(truth, "video_cameras")
+    assert len(vids) == 2
+    X = np.array([[0.1, -0.1, 1.2], [0.0, 0.2, 0.3]])
+    for n, v in vids.items():
+        s = v.size[0] / stills[n].size[0]
+        assert np.allclose((stills[n].project(X) + 0.5) * s - 0.5, v.project(X))
+        assert np.allclose(v.R, stills[n].R) and np.allclose(v.t, stills[n].t)
+
+
+def test_cache_and_cli(data, tmp_path):
+    from mocap_addon.blender import synth
+
+    paths = synth.generate(data[0]["dir"], **PARAMS)
+    assert paths["cached"]
+    assert synth.cli_main(["--out", str(tmp_path / "x"), "--preset", "giant"]) == 2
+    assert synth.cli_main(["--out", str(tmp_path / "x"), "--size", "big"]) == 2
+
+
+def test_click_noise_and_distortion_maps():
+    from mocap_addon.blender import synth
+    from mocap_addon.camera import make_K
+
+    lm = {"a": [10.0, 20.0], "b": [30.0, 40.0]}
+    n1 = synth.add_click_noise(lm, 1.0, np.random.default_rng(1))
+    n2 = synth.add_click_noise(lm, 1.0, np.random.default_rng(1))
+    assert n1 == n2 and n1 != lm
+    cam = Camera(make_K(150.0, (160, 120)), size=(160, 120), dist=[-0.2, 0.05, 0.001, 0.0, 0.0])
+    mx, my = synth.distortion_maps(cam)
+    # distorted pixel (x, y) shows the ideal pixel (mx, my): projecting that ideal ray with
+    # distortion lands back on (x, y)
+    ys, xs = np.mgrid[10:110:20, 10:150:20]
+    ideal = np.stack([mx[ys, xs].ravel(), my[ys, xs].ravel()], 1)
+    o, d = cam.rays(ideal)
+    back = cam.project(o + d, distort=True)
+    assert np.abs(back - np.stack([xs.ravel(), ys.ravel()], 1)).max() < 1e-3
