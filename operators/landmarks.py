@@ -92,7 +92,8 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
 
     view: StringProperty(name="View", description="View name (default: the view of the scene camera / active)")
     landmark: StringProperty(name="Landmark", description="Landmark name (default: the active one)")
-    pixel: FloatVectorProperty(name="Pixel", size=2, description="Photo pixel, OpenCV convention")
+    pixel: FloatVectorProperty(name="Pixel", size=2, description="Photo pixel, OpenCV convention",
+                               options={'SKIP_SAVE'})
 
     @classmethod
     def poll(cls, context):
@@ -100,6 +101,8 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
 
     # ---------------------------------------------------------------- headless path
     def run(self, context):
+        if not self.properties.is_property_set("pixel", ghost=False):
+            raise MocapError("place_landmark: give pixel=(x, y) (photo pixels), or click in a camera view")
         view = _view_name_arg(self, context)
         name = _landmark_arg(self, context, view)
         views_io.set_landmark(view, name, tuple(self.pixel))
@@ -107,7 +110,7 @@ class MOCAP_OT_place_landmark(_Guard, bpy.types.Operator):
 
     # ---------------------------------------------------------------- interactive path
     def invoke(self, context, event):
-        if self.properties.is_property_set("pixel"):
+        if self.properties.is_property_set("pixel", ghost=False):
             return self.execute(context)
         area = context.area
         region = next((r for r in area.regions if r.type == 'WINDOW'), None) if area is not None else None

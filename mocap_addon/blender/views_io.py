@@ -434,7 +434,9 @@ def predict_missing(scene, min_calibrated=2):
     dict view name -> number of landmarks predicted.
     """
     st = _state(scene)
-    cal = [v for v in st.views if v.calibrated and v.camera is not None]
+    cal = [v for v in st.views if v.calibrated]
+    for v in cal:
+        require_camera(v)
     if len(cal) < min_calibrated:
         raise MocapError(f"{len(cal)} view(s) calibrated; predicting landmarks needs at least {min_calibrated} "
                          f"(run Build model first)")
@@ -554,7 +556,8 @@ def scene_to_capture(scene) -> jobs.Capture:
                 continue
             e = exl.get(lm.name) or (None, None)
             cv.landmarks[lm.name] = (_keep(e[0], lm.x), _keep(e[1], lm.y))
-        if v.camera_given and v.camera is not None:
+        if v.camera_given:
+            require_camera(v)
             cv.camera = _given_camera(v, ex.get("camera"))
         views.append(cv)
     sx = _extra(st)

@@ -54,6 +54,20 @@ def test_place_and_advance_and_clear(scene):
     assert _lm(v, "elbow_l").state == 'MISSING'
 
 
+def test_place_through_invoke_with_explicit_args(scene):
+    """The UI entry point (invoke) runs the headless path when a pixel is given."""
+    assert bpy.ops.mocap.place_landmark('INVOKE_DEFAULT', view="cam1", landmark="knee_l",
+                                        pixel=(12.0, 34.0)) == {'FINISHED'}
+    assert _lm(scene.mocap.views[0], "knee_l").state == 'PLACED'
+    # without a pixel and without a camera view (background: no 3D View) it refuses, changing nothing
+    before = _state(scene)
+    with pytest.raises(RuntimeError, match="look through a view's camera first|give pixel="):
+        bpy.ops.mocap.place_landmark('INVOKE_DEFAULT', view="cam1", landmark="knee_r")
+    with pytest.raises(RuntimeError, match="give pixel="):
+        bpy.ops.mocap.place_landmark(view="cam1", landmark="knee_r")
+    assert _state(scene) == before
+
+
 def test_place_bad_input_leaves_scene_unchanged(scene):
     bpy.ops.mocap.place_landmark(view="cam1", landmark="chin", pixel=(10.0, 10.0))
     before = _state(scene)
@@ -70,7 +84,7 @@ def test_place_bad_input_leaves_scene_unchanged(scene):
     bpy.ops.mocap.place_landmark(view="cam1", landmark="chin", pixel=(159.5, -0.5))
 
 
-def test_view_without_camera_is_a_clear_error(scene):
+def test_view_without_camera_is_a_clear_error(scene, tmp_path):
     v = scene.mocap.views[0]
     cam = v.camera
     bpy.data.objects.remove(cam)
@@ -79,6 +93,17 @@ def test_view_without_camera_is_a_clear_error(scene):
         bpy.ops.mocap.set_active_view(view="cam1")
     with pytest.raises(RuntimeError, match="view cam1 has no camera object"):
         bpy.ops.mocap.update_view_camera(view="cam1")
+    # a calibrated view that lost its camera: prediction and capture export say so, change nothing
+    vio = U.submodule("mocap_addon.blender.views_io")
+    v.calibrated = True
+    vio.set_points3d(scene, {"chin": (0.0, 0.0, 1.5)})
+    before = _state(scene)
+    with pytest.raises(RuntimeError, match="view cam1 has no camera object"):
+        bpy.ops.mocap.predict_landmarks()
+    v.camera_given = True
+    with pytest.raises(RuntimeError, match="view cam1 has no camera object"):
+        bpy.ops.mocap.export_capture(filepath=str(tmp_path / "c.json"))
+    assert _state(scene) == before and not (tmp_path / "c.json").exists()
 
 
 def test_assign_vertex_headless_and_edit_mode(scene):
