@@ -99,6 +99,10 @@ class GPUPartRenderer:
         Vertex-clustering cell (metres) of the rendered triangles (``mesh_lod.cluster_faces``); 0 renders
         ``rig.faces`` unchanged. 0.01 leaves arms and torso almost intact and thins the sub-pixel
         finger triangles that dominate the arm's cost (3,190 -> 739 hand triangles on the sample rig).
+    occluder_cell : float
+        Coarser cell for the moving triangles that occlude but are not scored during a part search (the
+        forearm and hand while the upper arm is searched): 1,144 -> 246 triangles on the sample rig.
+        Values <= ``lod_cell`` render them at image detail.
     cull_back : bool
         Skip back-facing triangles (the mesh's outward winding; turn off for meshes with flipped
         normals).
@@ -107,7 +111,7 @@ class GPUPartRenderer:
     """
 
     def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
-                 near=0.05, far=50.0, lod_cell=0.01, cull_back=True):
+                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.03, cull_back=True):
         import gpu
 
         self.renderer_name = init_gpu()
@@ -118,8 +122,14 @@ class GPUPartRenderer:
         self.near, self.far = near, far
         self.cull = "BACK" if cull_back else "NONE"
         vparts = rig.vertex_parts()
-        self.faces = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
-        """(F, 3) int64 triangles rendered (``rig.faces`` decimated by ``mesh_lod.cluster_faces``)."""
+        fine = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
+        coarse = (cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), occluder_cell, vparts)
+                  if occluder_cell > max(lod_cell, 0.0) else np.zeros((0, 3), np.int64))
+        self.faces = np.concatenate([fine, coarse])
+        """(F, 3) int64 triangles the renderer knows: ``rig.faces`` decimated at ``lod_cell`` (the image),
+        then at ``occluder_cell`` (moving occluders during a part search); learn textures on these."""
+        self.face_lod = np.r_[np.zeros(len(fine), np.int8), np.ones(len(coarse), np.int8)]
+        self._fine = np.flatnonzero(self.face_lod == 0)
         self.n_faces = len(self.faces)
         self.face_label = _face_labels(vparts, self.faces)
         if rigid:
@@ -312,13 +322,17 @@ class GPUPartRenderer:
         """
         cam = self.cameras[view]
         S0 = skinning_matrices(self.rig, pose, root_offset)
-        sel = np.arange(self.n_faces) if faces_sel is None else faces_sel
+        sel = self._fine if faces_sel is None else faces_sel
         t = self._render_static(S0, sel, key, view, (0, 0) + tuple(cam.size))
         zl = t.read(0)[::-1]
         col = t.read(1)[::-1]
         img = np.clip(np.rint(col[..., :3] * 255.0), 0, 255).astype(np.uint8)
         depth = np.where(zl[..., 0] >= EMPTY_Z * 0.5, np.inf, zl[..., 0]).astype(np.float32)
         return img, np.rint(zl[..., 1]).astype(np.int16), depth
+
+    def part_faces(self, part) -> np.ndarray:
+        """Indices of the image-LOD triangles of body part ``part`` (id into ``rig.PARTS``)."""
+        return np.flatnonzero((self.face_label == part) & (self.face_lod == 0))
 
     def occlusion_ratios(self, pose, parts, root_offset=None) -> np.ndarray:
         """(len(parts),) ``V_j`` (eq. 7.8) pooled over views: a part's pixels in the whole-body label
@@ -329,7 +343,7 @@ class GPUPartRenderer:
             _, lab, _ = self.render(pose, v, root_offset)
             for j, p in enumerate(parts):
                 vis[j] += np.count_nonzero(lab == p + 1)
-                _, lab_j, _ = self.render(pose, v, root_offset, np.flatnonzero(self.face_label == p), f"part{p}")
+                _, lab_j, _ = self.render(pose, v, root_offset, self.part_faces(p), f"part{p}")
                 tot[j] += np.count_nonzero(lab_j == p + 1)
         return np.where(tot > 0, vis / np.maximum(tot, 1), 0.0)
 
@@ -346,10 +360,16 @@ class GPUPartRenderer:
         moving = subtree(rig.bone_parents, search_bones)
         corner_moving = np.any(moving[self._bidx.astype(np.int64)] & (self._bw > 0), axis=1)
         face_moving = np.any(corner_moving[self.faces], axis=1)
-        mov_faces = np.flatnonzero(face_moving)
-        stat_faces = np.flatnonzero(~face_moving)
         if mask_parts is None:
             mask_parts = sorted({PARTS.index(rig.bone_parts.get(rig.bone_names[b], "torso")) for b in search_bones})
+        in_mask = np.isin(self.face_label, list(mask_parts))
+        fine = self.face_lod == 0
+        if np.any(~fine):  # scored parts at image detail, moving occluders (children) coarse
+            use = np.where(in_mask, fine, ~fine)
+        else:
+            use = fine
+        mov_faces = np.flatnonzero(face_moving & use)
+        stat_faces = np.flatnonzero(~face_moving & fine)
         mask_bits = int(sum(1 << (int(p) + 1) for p in set(mask_parts)))
         S0 = skinning_matrices(rig, pose, root_offset)
         posed = skin(rig, pose, rigid=self.rigid, root_offset=root_offset)

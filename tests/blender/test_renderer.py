@@ -57,7 +57,7 @@ def test_rendered_landmarks_land_on_engine_projection(rig):
     imgs, checked, errs = {}, 0, []
     yy, xx = np.mgrid[0:size[1], 0:size[0]]
     for cam in cams:
-        uv, vis = vertex_visibility(cam, V, r.faces)
+        uv, vis = vertex_visibility(cam, V, r.faces[r.face_lod == 0])
         img = np.full((size[1], size[0], 3), 40.0)
         luv = cam.project(X)
         lvis = vis[[rig.landmarks[n] for n in names]]
@@ -69,7 +69,7 @@ def test_rendered_landmarks_land_on_engine_projection(rig):
     for v, cam in enumerate(cams):
         img, lab, _ = r.render(pose, v)
         luv = cam.project(X)
-        _, vis = vertex_visibility(cam, V, r.faces)
+        _, vis = vertex_visibility(cam, V, r.faces[r.face_lod == 0])
         for n, (u, vv) in zip(names, luv):
             if not vis[rig.landmarks[n]]:
                 continue
@@ -106,15 +106,15 @@ def test_depth_order_arm_in_front_of_arm(rig):
     r = GPUPartRenderer(rig, [cam], rigid=True, lod_cell=0.0)
     _, lab, depth = r.render(pose, 0)
     fl, fr = PARTS.index("forearm_l") + 1, PARTS.index("forearm_r") + 1
-    _, lab_r, _ = r.render(pose, 0, faces_sel=np.flatnonzero(r.face_label == fr - 1), key="fr")
-    _, lab_l, _ = r.render(pose, 0, faces_sel=np.flatnonzero(r.face_label == fl - 1), key="fl")
+    _, lab_r, _ = r.render(pose, 0, faces_sel=r.part_faces(fr - 1), key="fr")
+    _, lab_l, _ = r.render(pose, 0, faces_sel=r.part_faces(fl - 1), key="fl")
     both = (lab_r == fr) & (lab_l == fl)
     assert both.sum() > 50, both.sum()
     assert np.mean(lab[both] == fl) > 0.99
     # reference z-buffer (numpy) of the same triangles and skinning
     V = skin(rig, pose, rigid=True)
     uv, z = cam.project(V, with_depth=True)
-    d_ref, f_ref, _ = rasterize(uv, z, r.faces, size)
+    d_ref, f_ref, _ = rasterize(uv, z, r.faces, size, face_subset=r.face_lod == 0)
     lab_ref = np.where(f_ref >= 0, r.face_label[np.maximum(f_ref, 0)] + 1, 0)
     body = (lab > 0) | (lab_ref > 0)
     assert np.mean(lab[body] == lab_ref[body]) > 0.98
@@ -124,7 +124,11 @@ def test_depth_order_arm_in_front_of_arm(rig):
     assert V_l > 0.95 and V_r < 0.5, (V_l, V_r)
 
 
-def test_batched_single_and_faithful_agree(rig):
+@pytest.mark.parametrize("occluder_cell", [0.0, 0.03])
+def test_batched_single_and_faithful_agree(rig, occluder_cell):
+    """The fast path (static body once, part tiles, GPU reduction) computes the thesis's criterion:
+    identical pixel counts to the full-frame CPU path when the occluders are at image detail, within
+    a few percent when the moving occluders (forearm, hand) use the coarse LOD."""
     from mocap_addon.blender.gpu_render import GPUPartRenderer
 
     size = (240, 180)
@@ -132,7 +136,7 @@ def test_batched_single_and_faithful_agree(rig):
             _cam([-1.2, -2.8, 1.6], [0.2, 0.0, 1.1], size, 280.0, "b")]
     rng = np.random.default_rng(3)
     pose = identity_pose(rig)
-    r = GPUPartRenderer(rig, cams, rigid=True)
+    r = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=occluder_cell)
     tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
     r.learn_textures(tex, pose)
     r.set_frame({c.name: r.render(pose, v)[0] for v, c in enumerate(cams)})
@@ -147,8 +151,12 @@ def test_batched_single_and_faithful_agree(rig):
     assert np.allclose(batch.E, [s.E[0] for s in single], atol=1e-3)
     assert np.array_equal(batch.visible, np.concatenate([s.visible for s in single]))
     faithful = r.evaluate_faithful(P, [PARTS.index("upper_arm_l")])
-    assert np.array_equal(batch.visible, faithful.visible)
-    assert np.nanmax(np.abs(batch.error - faithful.error)) < 0.6  # float vs 8-bit rounding
+    if occluder_cell == 0.0:
+        assert np.array_equal(batch.visible, faithful.visible)
+        assert np.nanmax(np.abs(batch.error - faithful.error)) < 0.6  # float vs 8-bit rounding
+    else:
+        assert np.max(np.abs(batch.visible - faithful.visible) / np.maximum(faithful.visible, 1)) < 0.05
+        assert np.nanmax(np.abs(batch.error - faithful.error)) < 3.0
     assert batch.E[0] == batch.E.min() and batch.error[0] < 1.0
 
 
