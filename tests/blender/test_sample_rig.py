@@ -238,6 +238,16 @@ def test_find_generic_model(rig):
     assert scene_io.find_generic_model(scene, mesh=m3.name) == (a3, m3)
     with pytest.raises(MocapError, match="no armature named 'Nope'"):
         scene_io.find_generic_model(scene, rig="Nope")
+    # one armature deforming body + a small extra mesh (eyes, clothes): the body is the model
+    scene = _fresh()
+    arm, mesh = rig_builder.add_sample_rig(scene)
+    me = bpy.data.meshes.new("eyes")
+    me.from_pydata([(0, 0, 1.5), (0.01, 0, 1.5), (0, 0.01, 1.5)], [], [(0, 1, 2)])
+    eyes = bpy.data.objects.new("eyes", me)
+    scene.collection.objects.link(eyes)
+    eyes.modifiers.new("Armature", 'ARMATURE').object = arm
+    assert scene_io.find_generic_model(scene) == (arm, mesh)
+    assert scene_io.deform_armature(eyes) == arm
 
 
 def test_add_sample_rig_operator():
