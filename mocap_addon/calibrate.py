@@ -29,6 +29,7 @@ import numpy as np
 from .camera import Camera, make_K
 from .errors import MocapError, MocapWarning
 from .posit import check_configuration, estimate_focal_batch, posit_batch, refine_pose, reprojection_residuals
+from .small_linalg import inv3
 from .triangulate import triangulate_rays
 
 __all__ = ["View", "CalibrationResult", "calibrate", "landmark_height", "similarity_fit", "MIN_LANDMARKS"]
@@ -474,7 +475,7 @@ def _triangulate(R, t, K, pix, mask, weights, ref=None):
     V, N = mask.shape
     C = _centers(R, t)
     h = np.concatenate([pix, np.ones((V, N, 1))], 2)
-    dc = np.einsum("vij,vnj->vni", np.linalg.inv(K), h)
+    dc = np.einsum("vij,vnj->vni", inv3(K), h)
     d = np.einsum("vni,vij->vnj", dc, R)
     d /= np.linalg.norm(d, axis=2, keepdims=True)
     w = None

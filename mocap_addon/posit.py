@@ -23,6 +23,7 @@ import numpy as np
 
 from .camera import make_K
 from .errors import MocapError, MocapWarning
+from .small_linalg import inv3, solve_spd
 
 __all__ = ["check_configuration", "posit", "posit_batch", "refine_pose", "reprojection_residuals",
            "estimate_focal", "estimate_focal_batch", "so3_exp"]
@@ -67,11 +68,21 @@ def so3_exp(w):
     return np.eye(3) + a * K + b * (K @ K)
 
 
+def _cross(a, b):
+    """Row-wise cross product of (..., 3) arrays (cheaper than np.cross for small batches)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def _orthonormalize(R):
-    U, _, Vt = np.linalg.svd(R)
-    D = np.ones(R.shape[:-1])
-    D[..., -1] = np.sign(np.linalg.det(U @ Vt))
-    return (U * D[..., None, :]) @ Vt
+    """Rows i, j made orthonormal symmetrically (bisector construction), k = i x j."""
+    i, j = R[..., 0, :], R[..., 1, :]
+    a = i + j
+    b = i - j
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    i2, j2 = (a + b) / np.sqrt(2.0), (a - b) / np.sqrt(2.0)
+    return np.stack([i2, j2, _cross(i2, j2)], axis=-2)
 
 
 def _normalized(img, K):
@@ -107,7 +118,7 @@ def posit_batch(obj, img, mask, K, max_iter=100, tol=1e-8):
     Mo = np.einsum("vn,vnk->vk", w, obj) / cnt[:, None]
     A = (obj - Mo[:, None]) * w[..., None]                         # (V, N, 3), masked
     # pseudo-inverse B = (A^T A)^-1 A^T (eq. 4.10), per view
-    B = np.linalg.solve(np.einsum("vni,vnj->vij", A, A), np.transpose(A, (0, 2, 1)))   # (V, 3, N)
+    B = inv3(np.einsum("vni,vnj->vij", A, A)) @ np.transpose(A, (0, 2, 1))   # (V, 3, N)
     eps = np.zeros((V, N))
     for it in range(1, max_iter + 1):
         xe = xn * (1.0 + eps)[..., None] * w[..., None]           # x_i (1 + eps_i)
@@ -117,7 +128,7 @@ def posit_batch(obj, img, mask, K, max_iter=100, tol=1e-8):
         nI, nJ = np.linalg.norm(I, axis=1), np.linalg.norm(J, axis=1)
         s = 0.5 * (nI + nJ)
         i_hat, j_hat = I / nI[:, None], J / nJ[:, None]
-        k_hat = np.cross(i_hat, j_hat)
+        k_hat = _cross(i_hat, j_hat)
         k_hat /= np.linalg.norm(k_hat, axis=1, keepdims=True)
         Zo = 1.0 / s
         eps_new = np.einsum("vnk,vk->vn", A, k_hat) / Zo[:, None]
@@ -239,7 +250,7 @@ def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None
         accepted = np.zeros(V, bool)
         for _try in range(6):
             Hd = H + lam[:, None, None] * (np.eye(npar) * np.maximum(np.diagonal(H, axis1=1, axis2=2), 1e-9)[:, None, :])
-            d = -np.linalg.solve(Hd, g[..., None])[..., 0]
+            d = -solve_spd(Hd, g)
             Rn = so3_exp(d[:, :3]) @ R
             tn = t + d[:, 3:6]
             Kn = K.copy()
@@ -262,11 +273,10 @@ def refine_pose(obj, img, mask, K, R, t, free_focal=None, n_iter=8, prior_f=None
     if H is not None and np.any(ff):
         dof = np.maximum(2 * n_obs - 7, 1)
         sig = np.maximum(np.sqrt(c0 / dof), 0.5)     # residual scale, at least half a pixel
-        try:
-            cov = np.linalg.inv(H)
-            rel = np.where(ff, sig * np.sqrt(np.abs(cov[:, 6, 6])) / K[:, 0, 0], np.nan)
-        except np.linalg.LinAlgError:
-            pass
+        e6 = np.zeros((V, npar))
+        e6[:, 6] = 1.0
+        cff = solve_spd(H + 1e-12 * np.eye(npar), e6)[:, 6]
+        rel = np.where(ff, sig * np.sqrt(np.abs(cff)) / K[:, 0, 0], np.nan)
     return R, t, K, {"rms": rms, "focal_rel_std": rel}
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import MocapError
+from .small_linalg import eigmin_sym3, solve3
 
 __all__ = ["triangulate_rays", "triangulate", "STATUS_OK", "STATUS_FEW_VIEWS", "STATUS_PARALLEL"]
 
@@ -56,15 +57,15 @@ def triangulate_rays(centers, dirs, mask, weights=None, min_angle_deg=1.0):
     wsum = np.maximum(w.sum(0), 1e-300)
     status = np.zeros(N, int)
     status[cnt < 2] = STATUS_FEW_VIEWS
-    ev = np.linalg.eigvalsh(np.where((cnt >= 2)[:, None, None], A, np.eye(3)))
+    ev0 = eigmin_sym3(np.where((cnt >= 2)[:, None, None], A, np.eye(3)))
     # two rays at angle theta: eigenvalues 1 - cos(theta), 1 + cos(theta), 2 (unit weights)
     thr = 1.0 - np.cos(np.radians(min_angle_deg))
     # normalised to the two-ray case: 2 * lambda_min / sum(w)
-    status[(cnt >= 2) & (2.0 * ev[:, 0] / wsum < thr)] = STATUS_PARALLEL
+    status[(cnt >= 2) & (2.0 * ev0 / wsum < thr)] = STATUS_PARALLEL
     good = status == STATUS_OK
     P = np.full((N, 3), np.nan)
     if np.any(good):
-        P[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
+        P[good] = solve3(A[good], b[good])
     return P, status
 
 
