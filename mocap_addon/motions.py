@@ -185,3 +185,111 @@ def still_pose(rig, angles=None):
     for s, v in per.items():
         pose = arm_pose(rig, s, v, pose)
     return pose
+
+
+# ---------------------------------------------------------------------- retargeting captured motion
+BVH_JOINTS = {
+    "hips": ("hips", "pelvis", "root"),
+    "neck": ("neck", "neck1", "neck01", "head"),
+    "shoulder_l": ("leftarm", "leftupperarm", "lupperarm", "upperarml", "larm"),
+    "elbow_l": ("leftforearm", "leftlowerarm", "lforearm", "forearml", "lowerarml", "leftelbow"),
+    "wrist_l": ("lefthand", "lhand", "handl", "leftwrist", "wristl"),
+    "shoulder_r": ("rightarm", "rightupperarm", "rupperarm", "upperarmr", "rarm"),
+    "elbow_r": ("rightforearm", "rightlowerarm", "rforearm", "forearmr", "lowerarmr", "rightelbow"),
+    "wrist_r": ("righthand", "rhand", "handr", "rightwrist", "wristr"),
+}
+"""Candidate source bone names (lower case, without ``:``/``_``/``.``/spaces/prefixes) per joint."""
+
+
+def _norm_name(n):
+    n = n.split(":")[-1].lower()
+    for ch in "_. -":
+        n = n.replace(ch, "")
+    return n
+
+
+def match_source_joints(names) -> dict:
+    """Map source skeleton bone names to the joints of :data:`BVH_JOINTS`.
+
+    Returns
+    -------
+    dict joint -> source bone name; MocapError naming the joints that are missing.
+    """
+    norm = {_norm_name(n): n for n in names}
+    out, missing = {}, []
+    for j, cands in BVH_JOINTS.items():
+        hit = next((norm[c] for c in cands if c in norm), None)
+        if hit is None:
+            missing.append(j)
+        else:
+            out[j] = hit
+    if missing:
+        raise MocapError(f"captured skeleton lacks {missing} (bones found: {sorted(names)[:30]})")
+    return out
+
+
+def retarget_arm_angles(joints: dict, min_flexion_deg=10.0) -> dict:
+    """Anatomical arm angles of a captured skeleton from its joint positions.
+
+    The source's thorax frame: up = hips -> neck, lateral = right -> left shoulder (made perpendicular
+    to up), forward = lateral x up.  Per arm: elevation and plane of the shoulder -> elbow direction,
+    elbow flexion = angle between upper arm and forearm, shoulder rotation from the elbow-flexion
+    plane (held from the previous frame while the elbow is straighter than ``min_flexion_deg``).
+    Forearm twist is not observable from joint positions and is set to 0.
+
+    Parameters
+    ----------
+    joints : dict joint name (keys of :data:`BVH_JOINTS`) -> (N, 3) world positions.
+
+    Returns
+    -------
+    dict side -> dict angle -> (N,) degrees.
+    """
+    from .angles import _signed_angle, _swing
+
+    def unit(v):
+        return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+    up = unit(joints["neck"] - joints["hips"])
+    lat = joints["shoulder_l"] - joints["shoulder_r"]
+    lat = unit(lat - np.sum(lat * up, axis=1, keepdims=True) * up)
+    fwd = np.cross(lat, up)
+    N = len(up)
+    out = {}
+    for side, s in (("l", 1.0), ("r", -1.0)):
+        S, E, W = joints[f"shoulder_{side}"], joints[f"elbow_{side}"], joints[f"wrist_{side}"]
+        u, f = unit(E - S), unit(W - E)
+        la = s * lat
+        el = np.degrees(np.arccos(np.clip(np.sum(u * -up, 1), -1, 1)))
+        pl = np.degrees(np.arctan2(np.sum(u * fwd, 1), np.sum(u * la, 1)))
+        fl = np.degrees(np.arccos(np.clip(np.sum(u * f, 1), -1, 1)))
+        rot = np.zeros(N)
+        prev = 0.0
+        for i in range(N):
+            if fl[i] >= min_flexion_deg:
+                a = unit(f[i] - np.dot(f[i], u[i]) * u[i])
+                a0 = _swing(-up[i], u[i]) @ fwd[i]
+                a0 = unit(a0 - np.dot(a0, u[i]) * u[i])
+                prev = s * np.degrees(_signed_angle(a0, a, u[i]))
+            rot[i] = prev
+        out[side] = {"shoulder_elevation": el, "shoulder_plane": pl, "shoulder_rotation": rot,
+                     "elbow_flexion": fl, "forearm_twist": np.zeros(N)}
+    return out
+
+
+def motion_from_angles(rig, angles: dict, name="retargeted", frame_start=1, limits=None) -> Motion:
+    """A :class:`Motion` on ``rig`` from per-frame angle tracks (``{side: {angle: (N,)}}``).
+
+    ``limits`` (default elbow 0–150 deg, rotation ±100 deg) clip the tracks to the rig's range.
+    """
+    limits = limits or {"elbow_flexion": (0.0, 150.0), "shoulder_rotation": (-100.0, 100.0),
+                        "shoulder_elevation": (0.0, 175.0)}
+    tr = {s: {k: np.clip(np.asarray(v, float), *limits.get(k, (-np.inf, np.inf))) for k, v in a.items()}
+          for s, a in angles.items()}
+    N = len(next(iter(next(iter(tr.values())).values())))
+    base = identity_pose(rig)
+    poses = np.repeat(base[None], N, axis=0)
+    for i in range(N):
+        for s, a in tr.items():
+            poses[i] = arm_pose(rig, s, {k: float(v[i]) for k, v in a.items()}, poses[i])
+    return Motion(name=name, frames=np.arange(frame_start, frame_start + N), angles=tr, poses=poses)

@@ -45,7 +45,7 @@ VERSION = 1
 """Bump when the outputs for the same parameters change (invalidates caches)."""
 
 DEFAULT_STILLS = dict(size=(720, 576), layout="thesis", n=8, fov_deg=60.0)
-DEFAULT_VIDEO = dict(views=2, frames=120, scale=1.0, size=None, names=None, fps=25.0, motion="combined")
+DEFAULT_VIDEO = dict(views=2, frames=120, scale=1.0, size=None, names=None, fps=25.0, motion="combined", bvh=None)
 
 
 def _log(msg):
@@ -61,6 +61,12 @@ def _params(preset, seed, stills, video, samples, noise_px, dist, clothing_offse
         if vd["size"] is not None:
             vd["size"] = [int(x) for x in vd["size"]]
             vd["scale"] = vd["size"][0] / st["size"][0]
+        if vd["bvh"]:
+            b = os.path.abspath(vd["bvh"])
+            if not os.path.isfile(b):
+                raise MocapError(f"video.bvh: no such file {b}")
+            vd["bvh"] = b
+            vd["bvh_size"] = os.path.getsize(b)
     return dict(version=VERSION, preset=preset, seed=int(seed), stills=st, video=vd, samples=int(samples),
                 noise_px=float(noise_px), dist=None if dist is None else [float(x) for x in dist],
                 clothing_offset_m=float(clothing_offset_m), still_angles=still_angles,
@@ -96,7 +102,8 @@ def generate(out_dir, preset="big_man", seed=0, stills=None, video=None, samples
         4.2/4.3) or ``"ring"`` (``n`` cameras, ``fov_deg`` horizontal field of view).
     video : dict or None/False (no take), ``views`` (2: the two nearest still cameras >= 45 deg
         apart, or ``names``), ``frames`` (120), ``scale`` (video px per still px) or ``size``,
-        ``fps`` (25), ``motion`` (a :data:`mocap_addon.motions.MOTIONS` key, default "combined").
+        ``fps`` (25), ``motion`` (a :data:`mocap_addon.motions.MOTIONS` key, default "combined") or
+        ``bvh`` (a .bvh clip retargeted to the arms, at most ``frames`` frames of it).
     samples : Cycles samples per pixel (denoised with OpenImageDenoise when available).
     noise_px : Gaussian click noise sigma (px per axis) added to the landmarks in the job files
         (truth.json keeps the exact ones).
@@ -169,7 +176,12 @@ def engine_setup(params):
             order = sorted(cams, key=lambda c: np.linalg.norm(c.center[:2]))
             names = [c.name for c in order[:int(vd["views"])]]
         vcams = camrigs.video_cameras(cams, names=names, scale=float(vd["scale"]))
-        motion = motions.make_motion(subject, vd["motion"], frames=int(vd["frames"]))
+        if vd.get("bvh"):
+            from .synth_bvh import bvh_motion
+
+            motion = bvh_motion(vd["bvh"], subject, max_frames=int(vd["frames"]))
+        else:
+            motion = motions.make_motion(subject, vd["motion"], frames=int(vd["frames"]))
     return dict(generic=generic, subject=subject, info=info, cams=cams, vcams=vcams, still_pose=still, motion=motion)
 
 
@@ -225,6 +237,7 @@ def build_parser():
     ap.add_argument("--views", type=int, default=2, help="video views")
     ap.add_argument("--video-scale", type=float, default=1.0, help="video pixels per still pixel")
     ap.add_argument("--motion", default="combined", choices=sorted(motions.MOTIONS))
+    ap.add_argument("--bvh", help="drive the arms with this BVH clip instead of --motion")
     ap.add_argument("--noise", type=float, default=0.0, help="click noise sigma, px per axis")
     ap.add_argument("--samples", type=int, default=12)
     ap.add_argument("--clothing", type=float, default=0.0, help="clothing offset (m)")
@@ -242,7 +255,7 @@ def cli_main(args) -> int:
     try:
         video = None
         if a.frames > 0:
-            video = dict(views=a.views, frames=a.frames, scale=a.video_scale, motion=a.motion)
+            video = dict(views=a.views, frames=a.frames, scale=a.video_scale, motion=a.motion, bvh=a.bvh)
         paths = generate(a.out, preset=a.preset, seed=a.seed, samples=a.samples, noise_px=a.noise,
                          stills=dict(size=a.size, layout=a.layout, n=a.ring_cameras, fov_deg=a.fov), video=video,
                          clothing_offset_m=a.clothing, include_focal=not a.no_focal, cache=not a.no_cache)

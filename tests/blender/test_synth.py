@@ -231,3 +231,97 @@ def test_click_noise_and_distortion_maps():
     o, d = cam.rays(ideal)
     back = cam.project(o + d, distort=True)
     assert np.abs(back - np.stack([xs.ravel(), ys.ravel()], 1)).max() < 1e-3
+
+
+BVH = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 90 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT Neck
+    {
+      OFFSET 0 45 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 15 0
+      }
+    }
+    JOINT LeftArm
+    {
+      OFFSET 18 40 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT LeftForeArm
+      {
+        OFFSET 28 0 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        JOINT LeftHand
+        {
+          OFFSET 25 0 0
+          CHANNELS 3 Zrotation Xrotation Yrotation
+          End Site
+          {
+            OFFSET 8 0 0
+          }
+        }
+      }
+    }
+    JOINT RightArm
+    {
+      OFFSET -18 40 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT RightForeArm
+      {
+        OFFSET -28 0 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        JOINT RightHand
+        {
+          OFFSET -25 0 0
+          CHANNELS 3 Zrotation Xrotation Yrotation
+          End Site
+          {
+            OFFSET -8 0 0
+          }
+        }
+      }
+    }
+  }
+}
+MOTION
+Frames: 5
+Frame Time: 0.04
+"""
+
+
+def test_bvh_clip_retargeted_to_the_arms(tmp_path):
+    """A T-pose clip (figure facing +Z, Y up) whose left elbow bends forward 0..120 deg and whose right
+    arm comes down by 0..60 deg: the retargeted subject shows those anatomical angles."""
+    from mocap_addon.angles import all_arm_angles
+    from mocap_addon.blender.synth_bvh import bvh_motion
+
+    rows = []
+    for i in range(5):
+        flex, down = 30.0 * i, 15.0 * i
+        # left forearm: rotation about +Y by -flex swings +X towards +Z (forward)
+        left = [0, 0, 0, 0, 0, -flex, 0, 0, 0]
+        # right arm: about +Z by -down lowers the -X arm (rotation of -X about +Z by -down points down)
+        right = [down, 0, 0, 0, 0, 0, 0, 0, 0]
+        rows.append(" ".join(str(v) for v in [0, 90, 0, 0, 0, 0] + [0, 0, 0] * 2 + left + right))
+    path = tmp_path / "clip.bvh"
+    path.write_text(BVH + "\n".join(rows) + "\n")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    rig = load_sample_rig()
+    m = bvh_motion(str(path), rig)
+    assert len(m.frames) == 5
+    assert np.allclose(m.angles["l"]["elbow_flexion"], [0, 30, 60, 90, 120], atol=0.01)
+    assert np.allclose(m.angles["l"]["shoulder_elevation"], 90.0, atol=0.01)
+    assert np.allclose(m.angles["l"]["shoulder_plane"], 0.0, atol=0.01)
+    assert np.allclose(m.angles["l"]["shoulder_rotation"][1:], 0.0, atol=0.01)  # flexing forward: no rotation
+    assert np.allclose(m.angles["r"]["shoulder_elevation"], [90, 75, 60, 45, 30], atol=0.01)
+    meas = all_arm_angles(rig, m.poses[4])
+    assert meas["l"]["elbow_flexion"] == pytest.approx(120.0, abs=1e-4)
+    assert meas["r"]["shoulder_elevation"] == pytest.approx(30.0, abs=1e-4)
