@@ -373,8 +373,10 @@ class GPUPartRenderer:
         mask_bits = int(sum(1 << (int(p) + 1) for p in set(mask_parts)))
         S0 = skinning_matrices(rig, pose, root_offset)
         posed = skin(rig, pose, rigid=self.rigid, root_offset=root_offset)
-        # bone boxes for per-hypothesis windows: rest-space AABB of the moving corners each bone drives
-        mv = np.unique(self.faces[mov_faces])
+        # bone boxes for per-hypothesis windows: rest-space AABB of the scored corners each bone drives
+        # only the scored (mask) triangles need pixels: occluders matter only where they cover them
+        scored = mov_faces[in_mask[mov_faces]]
+        mv = np.unique(self.faces[scored if len(scored) else mov_faces])
         used = np.unique(self._bidx[mv][self._bw[mv] > 0].astype(np.int64))
         boxes = []
         for b in used:
