@@ -19,9 +19,30 @@ import sys
 import time
 import traceback
 
-if __name__ == "__main__" and not __package__:  # run as a script: make ``mocap_addon`` importable
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-    from mocap_addon.blender import batch as _batch  # noqa: E402
+ROOT_PACKAGE = "markerless_mocap"
+_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def load_root_package():
+    """Import the repository root (the extension package) as ``markerless_mocap``, the way Blender's
+    extension loader would, so engine, bridge, properties and operators share one module tree."""
+    import importlib.util
+
+    mod = sys.modules.get(ROOT_PACKAGE)
+    if mod is None:
+        spec = importlib.util.spec_from_file_location(ROOT_PACKAGE, os.path.join(_ROOT, "__init__.py"),
+                                                      submodule_search_locations=[_ROOT])
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[ROOT_PACKAGE] = mod
+        spec.loader.exec_module(mod)
+    return mod
+
+
+if __name__ == "__main__" and not __package__:  # run as a script (python / blender -b --python)
+    load_root_package()
+    import importlib
+
+    _batch = importlib.import_module(ROOT_PACKAGE + ".mocap_addon.blender.batch")
 
     _code = _batch.main(_batch.script_argv(sys.argv))
     sys.stdout.flush()
@@ -94,11 +115,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def ensure_registered():
+    """Register the extension's properties and operators when this process has not (bpy module,
+    ``blender -b --python``); the installed, enabled extension is left alone."""
+    import bpy
+
+    if hasattr(bpy.types.Scene, "mocap"):
+        return
+    root = __package__.rsplit(".mocap_addon", 1)[0] if __package__ and ".mocap_addon" in __package__ else ""
+    mod = sys.modules.get(root) if root else load_root_package()
+    mod.register()
+
+
 def main(argv=None) -> int:
     """Run one command; returns the exit code (never raises)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
+        ensure_registered()
         from . import pipeline
 
         return int(pipeline.run_command(args, progress) or 0)
