@@ -1,0 +1,151 @@
+"""Engine side of the renderer: numpy z-buffer, vertex visibility, texture learning (7.4) and its
+refresh, the pooled criterion (7.6-7.8), batched skinning, LOD clustering. No bpy."""
+import numpy as np
+import pytest
+
+from mocap_addon.camera import Camera, look_at, make_K
+from mocap_addon.criterion import LOW_CONFIDENCE_V, batched_skinning, combine, subtree
+from mocap_addon.errors import MocapError
+from mocap_addon.mesh_lod import cluster_faces
+from mocap_addon.skeleton import axis_angle, identity_pose, skinning_matrices
+from mocap_addon.texture import TextureLearner, learn_textures, rasterize, vertex_visibility
+
+
+def _cam(center=(0.0, -3.0, 0.0), target=(0.0, 0.0, 0.0), size=(64, 48), f=60.0, name="c"):
+    R, t = look_at(center, target)
+    return Camera(make_K(f, size), R, t, size, name=name)
+
+
+def _two_squares():
+    """A near square (z=-0.5 towards the camera at y=-3) in front of a far, larger one."""
+    q = np.array([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], float)
+    near = q * 0.4 + [0.2, -1.0, 0.1]
+    far = q * 1.0 + [0.0, 0.5, 0.0]
+    verts = np.vstack([near, far])
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    return verts, faces
+
+
+def test_rasterize_matches_brute_force_and_depth_order():
+    cam = _cam()
+    verts, faces = _two_squares()
+    uv, z = cam.project(verts, with_depth=True)
+    depth, face, bary = rasterize(uv, z, faces, cam.size)
+    w, h = cam.size
+    # brute force: every pixel centre against every triangle
+    ys, xs = np.mgrid[0:h, 0:w]
+    best = np.full((h, w), np.inf)
+    for f in faces:
+        a, b, c = uv[f]
+        d = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        l1 = ((xs - a[0]) * (c[1] - a[1]) - (ys - a[1]) * (c[0] - a[0])) / d
+        l2 = ((b[0] - a[0]) * (ys - a[1]) - (b[1] - a[1]) * (xs - a[0])) / d
+        l0 = 1 - l1 - l2
+        inside = (l0 >= -1e-9) & (l1 >= -1e-9) & (l2 >= -1e-9)
+        zz = 1.0 / (l0 / z[f[0]] + l1 / z[f[1]] + l2 / z[f[2]])
+        best = np.where(inside & (zz < best), zz, best)
+    assert np.allclose(depth, best, equal_nan=False)
+    # the near square wins where they overlap; depth equals the analytic plane depth
+    near_px = np.isin(face, [0, 1])
+    far_px = np.isin(face, [2, 3])
+    assert near_px.sum() > 50 and far_px.sum() > 200
+    assert np.allclose(depth[near_px], 2.0, atol=1e-9)
+    assert np.allclose(depth[far_px], 3.5, atol=1e-9)
+    # barycentrics reproduce the 3D point
+    yy, xx = np.nonzero(near_px)
+    f = faces[face[yy[0], xx[0]]]
+    X = bary[yy[0], xx[0]] @ verts[f]
+    assert np.allclose(cam.project(X[None])[0], [xx[0], yy[0]], atol=1e-9)
+
+
+def test_vertex_visibility_depth_test():
+    cam = _cam()
+    verts, faces = _two_squares()
+    # a probe vertex on the far square right behind the near one, and one beside it
+    behind = np.array([0.2, 0.5, 0.1])
+    beside = np.array([-0.8, 0.5, -0.7])
+    V = np.vstack([verts, behind, beside])
+    _, vis = vertex_visibility(cam, V, faces)
+    assert vis[:4].all()       # near square corners
+    assert not vis[8] and vis[9]
+
+
+def test_learn_textures_own_camera_first_and_fallback():
+    verts, faces = _two_squares()
+    cams = [_cam(name="front"), _cam(center=(0.0, 3.0, 0.0), name="back"),
+            _cam(center=(-3.0, -1.0, 0.0), name="left")]
+    imgs = [np.full((48, 64, 3), 60 * (i + 1), np.uint8) for i in range(3)]
+    parts = np.zeros(len(verts), int)
+    ts = learn_textures(cams, imgs, verts, faces, parts, n_parts=2)
+    assert ts.uv.shape == (3, 8, 2) and ts.face_visible.shape == (3, 4)
+    # front camera sees all four front faces; the back camera sees their back sides: not textured
+    assert ts.face_visible[0].all() and not ts.face_visible[1].any()
+    # rendering the back view uses the best other camera, rendering the front uses itself
+    assert (ts.sources(0) == 0).all()
+    assert set(ts.sources(1)) <= {0, 2}
+    # texture coordinates are the engine projection
+    assert np.allclose(ts.uv[0], cams[0].project(verts), atol=1e-4)
+    assert np.all((ts.part_color[0] > 59 / 255) & (ts.part_color[0] < 181 / 255))  # mean of seen texels
+    with pytest.raises(MocapError, match="frame is"):
+        learn_textures(cams[:1], [np.zeros((10, 10, 3), np.uint8)], verts, faces)
+
+
+def test_texture_learner_refreshes_every_n_frames():
+    verts, faces = _two_squares()
+    cams = [_cam(name="front")]
+    L = TextureLearner(cams, faces, every=3)
+    got = [L.update(f, verts, {"front": np.full((48, 64, 3), f, np.uint8)}) for f in range(8)]
+    assert got == [True, False, False, True, False, False, True, False]
+    assert L.textures.frame == 6 and L.textures.images[0][0, 0, 0] == 6
+    assert L.update(7, verts, [np.zeros((48, 64, 3), np.uint8)], force=True)
+    with pytest.raises(MocapError):
+        TextureLearner(cams, faces, every=0)
+
+
+def test_criterion_pooling_penalty_and_confidence():
+    # view sums: error 10 over 2 px and 20 over 3 px -> pooled mean 30 / 5 = 6 (not mean of means 6.67)
+    r = combine([[10.0, 20.0]], [[2, 3]], [[2, 3]], occlusion_penalty=40.0)
+    assert r.error[0] == pytest.approx(6.0) and r.E[0] == pytest.approx(6.0)
+    # half the part hidden behind the static body: penalty 40 * (1 - 0.5)
+    r = combine([[12.0, 0.0]], [[4, 0]], [[4, 4]], occlusion_penalty=40.0)
+    assert r.occlusion_ratio[0] == pytest.approx(0.5) and r.E[0] == pytest.approx(3.0 + 20.0)
+    # fully hidden: worst value, low confidence; 0.2 visible: low confidence
+    r = combine([[0.0], [1.0]], [[0], [1]], [[5], [5]])
+    assert r.E[0] >= 255 and np.isnan(r.error[0]) and r.low_confidence.all()
+    assert r.occlusion_ratio[1] == pytest.approx(0.2) and r.occlusion_ratio[1] < LOW_CONFIDENCE_V
+
+
+def test_batched_skinning_equals_per_pose_fk(sample_rig):
+    rig = sample_rig
+    pose = identity_pose(rig)
+    ua = rig.role_bones("upper_arm_l")
+    moving = subtree(rig.bone_parents, ua)
+    assert moving[rig.bone_index("wrist.L")] and not moving[rig.bone_index("wrist.R")]
+    rng = np.random.default_rng(0)
+    P = np.repeat(pose[None], 5, 0)
+    for k in range(5):
+        for b in np.flatnonzero(moving):
+            a = rng.normal(0, 0.3, 3)
+            P[k, b] = axis_angle(a, np.linalg.norm(a))
+    S = batched_skinning(rig, pose, P, moving)
+    for k in range(5):
+        assert np.allclose(S[k], skinning_matrices(rig, P[k]), atol=1e-12)
+
+
+def test_cluster_faces_keeps_vertices_and_thins_hands(sample_rig):
+    rig = sample_rig
+    parts = rig.vertex_parts()
+    f = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), 0.01, parts)
+    assert len(f) < len(rig.faces) and f.max() < len(rig.verts)
+    hand = 7  # PARTS index of hand_l
+    n_full = np.sum(parts[rig.faces[:, 0]] == hand)
+    n_lod = np.sum(parts[f[:, 0]] == hand)
+    assert n_lod < 0.4 * n_full
+    # a part kept at full detail is untouched; cell 0 is the identity
+    k = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), 0.01, parts, keep_parts=[hand])
+    assert np.sum(parts[k[:, 0]] == hand) >= 0.95 * n_full
+    assert np.array_equal(cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), 0.0), rig.faces)
+    # clusters never merge across bones: a bone's vertices are only replaced by vertices of that bone
+    dom = rig.dominant_bone()
+    used = np.unique(f)
+    assert set(np.unique(dom[used])) == set(np.unique(dom))
