@@ -45,7 +45,8 @@ VERSION = 1
 """Bump when the outputs for the same parameters change (invalidates caches)."""
 
 DEFAULT_STILLS = dict(size=(720, 576), layout="thesis", n=8, fov_deg=60.0)
-DEFAULT_VIDEO = dict(views=2, frames=120, scale=1.0, size=None, names=None, fps=25.0, motion="combined", bvh=None)
+DEFAULT_VIDEO = dict(views=2, frames=120, scale=1.0, size=None, names=None, fps=25.0, motion="combined", bvh=None,
+                     samples=3, bounces=1, masks=False)
 
 
 def _log(msg):
@@ -103,8 +104,10 @@ def generate(out_dir, preset="big_man", seed=0, stills=None, video=None, samples
     video : dict or None/False (no take), ``views`` (2: the two nearest still cameras >= 45 deg
         apart, or ``names``), ``frames`` (120), ``scale`` (video px per still px) or ``size``,
         ``fps`` (25), ``motion`` (a :data:`mocap_addon.motions.MOTIONS` key, default "combined") or
-        ``bvh`` (a .bvh clip retargeted to the arms, at most ``frames`` frames of it).
-    samples : Cycles samples per pixel (denoised with OpenImageDenoise when available).
+        ``bvh`` (a .bvh clip retargeted to the arms, at most ``frames`` frames of it), ``samples``
+        (Cycles samples per video frame, default 3, denoised), ``bounces`` (default 1) and ``masks``
+        (also exact per-frame masks ``camN/mask_%04d.png``, default False).
+    samples : Cycles samples per pixel of the stills (denoised with OpenImageDenoise when available).
     noise_px : Gaussian click noise sigma (px per axis) added to the landmarks in the job files
         (truth.json keeps the exact ones).
     dist : OpenCV ``[k1, k2, p1, p2, k3]`` lens distortion applied to every image (None: pinhole).
@@ -239,7 +242,8 @@ def build_parser():
     ap.add_argument("--motion", default="combined", choices=sorted(motions.MOTIONS))
     ap.add_argument("--bvh", help="drive the arms with this BVH clip instead of --motion")
     ap.add_argument("--noise", type=float, default=0.0, help="click noise sigma, px per axis")
-    ap.add_argument("--samples", type=int, default=12)
+    ap.add_argument("--samples", type=int, default=12, help="Cycles samples per still pixel")
+    ap.add_argument("--video-samples", type=int, default=3, help="Cycles samples per video pixel")
     ap.add_argument("--clothing", type=float, default=0.0, help="clothing offset (m)")
     ap.add_argument("--no-focal", action="store_true", help="leave focal lengths out of capture.json")
     ap.add_argument("--no-cache", action="store_true")
@@ -255,7 +259,8 @@ def cli_main(args) -> int:
     try:
         video = None
         if a.frames > 0:
-            video = dict(views=a.views, frames=a.frames, scale=a.video_scale, motion=a.motion, bvh=a.bvh)
+            video = dict(views=a.views, frames=a.frames, scale=a.video_scale, motion=a.motion, bvh=a.bvh,
+                         samples=a.video_samples)
         paths = generate(a.out, preset=a.preset, seed=a.seed, samples=a.samples, noise_px=a.noise,
                          stills=dict(size=a.size, layout=a.layout, n=a.ring_cameras, fov_deg=a.fov), video=video,
                          clothing_offset_m=a.clothing, include_focal=not a.no_focal, cache=not a.no_cache)

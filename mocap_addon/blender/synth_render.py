@@ -227,6 +227,9 @@ def render_all(paths, params, log, threads=None, save_blend=True):
         scene.frame_start, scene.frame_end = frames
         scene.render.fps = int(round(params["video"]["fps"]))
         take_views = []
+        cy = scene.cycles
+        cy.samples = int(params["video"]["samples"])
+        cy.max_bounces = cy.diffuse_bounces = int(params["video"]["bounces"])
         for vc in vcams:
             obj = S["vcam_objs"][vc.name]
             os.makedirs(os.path.join(d, vc.name), exist_ok=True)
@@ -234,6 +237,16 @@ def render_all(paths, params, log, threads=None, save_blend=True):
             scene.render.filepath = os.path.join(d, vc.name, "frame_####")
             bpy.ops.render.render(animation=True)
             log(f"video {vc.name} {vc.size[0]}x{vc.size[1]} frames {frames[0]}-{frames[1]}")
+            if params["video"].get("masks"):
+                import cv2
+
+                with MaskMode(scene, mesh):
+                    scene.render.filepath = os.path.join(d, vc.name, "mask_####")
+                    bpy.ops.render.render(animation=True)
+                for f in range(frames[0], frames[1] + 1):
+                    mp = os.path.join(d, vc.name, f"mask_{f:04d}.png")
+                    a = cv2.imread(mp, cv2.IMREAD_UNCHANGED)[:, :, 3]
+                    cv2.imwrite(mp, np.where(a > 127, 255, 0).astype(np.uint8))
         T["video"] = round(time.time() - t, 2)
         t = time.time()
         N = len(motion.frames)
@@ -253,6 +266,8 @@ def render_all(paths, params, log, threads=None, save_blend=True):
                 maps = distortion_maps(vc)
                 for f in motion.frames:
                     _warp(os.path.join(d, vc.name, f"frame_{int(f):04d}.png"), maps)
+                    if params["video"].get("masks"):
+                        _warp(os.path.join(d, vc.name, f"mask_{int(f):04d}.png"), maps, nearest=True)
             first = {n: f2d[vc.name][n][0] for n in names if f2d[vc.name][n][0] is not None}
             take_views.append(TakeView(name=vc.name, frames=os.path.join(d, vc.name, "frame_%04d.png"),
                                        fps=float(params["video"]["fps"]), scale=float(params["video"]["scale"]),

@@ -18,7 +18,7 @@ from mocap_addon.rig import load_sample_rig  # noqa: E402
 from mocap_addon.skeleton import skin  # noqa: E402
 
 STILL = (180, 144)
-PARAMS = dict(preset="big_man", seed=0, stills=dict(size=STILL), video=dict(frames=8, scale=160 / 180),
+PARAMS = dict(preset="big_man", seed=0, stills=dict(size=STILL), video=dict(frames=8, scale=160 / 180, masks=True),
               samples=4, noise_px=0.0)
 
 
@@ -65,6 +65,9 @@ def test_job_files_are_valid_and_consistent(data):
         assert jobs.image_size(tv.frame_path(1, 25.0)) == (160, 128)
         assert len(tv.landmarks) >= 6
     assert npz["frame_verts"].shape == (8, 13380, 3)
+    for tv in take.views:  # per-frame masks: the subject, and it moves
+        m1, m4 = (jobs.image_size(tv.frames.replace("frame_", "mask_") % f) for f in (1, 4))
+        assert m1 == (160, 128) and m4 == (160, 128)
 
 
 def test_hidden_landmarks_are_the_occluded_ones(data):
@@ -325,3 +328,22 @@ def test_bvh_clip_retargeted_to_the_arms(tmp_path):
     meas = all_arm_angles(rig, m.poses[4])
     assert meas["l"]["elbow_flexion"] == pytest.approx(120.0, abs=1e-4)
     assert meas["r"]["shoulder_elevation"] == pytest.approx(30.0, abs=1e-4)
+
+
+def test_video_masks_follow_the_moving_subject(data):
+    """Per-frame masks == ray casts against that frame's evaluated mesh (not the still's)."""
+    paths, truth, npz = data
+    import cv2
+    from mathutils import Vector
+
+    rng = np.random.default_rng(1)
+    for name, cam in _cams(truth, "video_cameras").items():
+        for i in (0, 4):
+            bvh = _bvh(npz["frame_verts"][i], npz["faces"])
+            mask = cv2.imread(os.path.join(paths["dir"], name, f"mask_{i + 1:04d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+            ys, xs = np.nonzero(cv2.dilate(mask.astype(np.uint8), np.ones((7, 7))))
+            pick = rng.choice(len(xs), 400, replace=False)
+            uv = np.stack([xs[pick], ys[pick]], 1).astype(float)
+            o, d = cam.rays(uv)
+            hits = np.array([bvh.ray_cast(Vector(o.tolist()), Vector(di.tolist()))[0] is not None for di in d])
+            assert (hits != mask[ys[pick], xs[pick]]).mean() <= 0.005, (name, i)
