@@ -348,7 +348,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
             drot = float(_rot_change_deg(Rn, R).max())
             dpos = float(np.linalg.norm(_centers(Rn, tn) - _centers(R, t), axis=1).max())
         else:
-            drot = dpos = float("nan")
+            drot = dpos = None       # no previous cameras (setup 3, first iteration)
         R, t, P = Rn, tn, Pn
         history.append({"iter": it, "mean_px": err, "rot_change_deg": drot, "pos_change_m": dpos, "phase": phase})
         if best is None or err < best[0]:

@@ -233,7 +233,9 @@ def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None          # report.json is strict JSON (no NaN / Infinity)
     return x
 
 
@@ -255,7 +257,7 @@ def build_model_in_scene(scene, capture, stage="intermediate", bundle=True, stan
                                                      "build; only the intermediate model was made")
         else:
             _say(progress, "refining with silhouettes")
-            rep = fn(scene, progress=progress)
+            rep = fn(scene, output_dir=output_dir, progress=progress)
             report["refine"] = _jsonable(rep) if isinstance(rep, dict) else rep
             report["stages_run"].append("refine")
     res["report"] = report
