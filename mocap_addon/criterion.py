@@ -112,7 +112,8 @@ class PartRenderer(Protocol):
     A renderer is built for one subject rig and a fixed list of calibrated cameras::
 
         r = GPUPartRenderer(rig, cameras, rigid=True)    # cameras: list[Camera], one per view
-        r.set_textures(texture_set)                       # texture.learn_textures(...) result
+        r.learn_textures(images, prepose, frame=f0)       # 7.4: back-project the pre-positioned model
+        # (or r.set_textures(texture.learn_textures(cameras, imgs, verts, r.faces, ...)))
         for frame in frames:
             r.set_frame({cam.name: image})                # (H, W, 3) uint8 RGB, row 0 = top
             r.begin_part(search_bones, pose)              # static body rendered ONCE here
@@ -126,6 +127,14 @@ class PartRenderer(Protocol):
     """
 
     cameras: Sequence  # list[Camera], the views in order; view names are Camera.name
+
+    faces: np.ndarray  # (F, 3) int triangles the renderer draws (learn textures on these)
+
+    def learn_textures(self, images: Mapping[str, np.ndarray], pose: np.ndarray, frame: int = 0,
+                       root_offset=None, tol: float = 0.01):
+        """Learn textures (7.4) from ``images`` (view name -> (H, W, 3) uint8) with the model at ``pose``
+        (B, 3, 3), install them, and return the ``texture.TextureSet``. Call again every N frames to
+        refresh (``texture.TextureLearner`` keeps the schedule)."""
 
     def set_textures(self, textures) -> None:
         """Install learned textures (``texture.TextureSet``: per-camera frame images, per-vertex

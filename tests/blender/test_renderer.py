@@ -160,6 +160,43 @@ def test_batched_single_and_faithful_agree(rig, occluder_cell):
     assert batch.E[0] == batch.E.min() and batch.error[0] < 1.0
 
 
+def test_gpu_matches_numpy_reference(rig):
+    """Same triangles, textures and hypotheses: the GPU criterion equals the CPU reference renderer's
+    (up to rasterisation tie rules on shared edges)."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+    from mocap_addon.reference_render import NumpyPartRenderer
+
+    size = (160, 120)
+    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
+            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
+    rng = np.random.default_rng(5)
+    pose = identity_pose(rig)
+    g = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=0.0, cull_back=False)
+    n = NumpyPartRenderer(rig, cams, rigid=True, faces=g.faces)
+    tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
+    ts = g.learn_textures(tex, pose)
+    n.set_textures(ts)
+    true = pose.copy()
+    ua = rig.role_bones("upper_arm_l")
+    true[ua[0]] = axis_angle([1, 0, 0], 0.25)
+    frame = {c.name: n.render(true, v)[0] for v, c in enumerate(cams)}
+    img_g = g.render(true, 0)[0].astype(int)
+    body = n.render(true, 0)[1] > 0
+    assert np.median(np.abs(img_g - frame["a"])[body]) <= 1  # same image, pixel for pixel
+    for r in (g, n):
+        r.set_frame(frame)
+        r.begin_part(ua, pose)
+    P = np.repeat(pose[None], 6, 0)
+    for k in range(6):
+        a = rng.normal(0, 0.2, 3) + [0.25, 0, 0]
+        P[k, ua[0]] = axis_angle(a, np.linalg.norm(a))
+    eg, en = g.evaluate(P), n.evaluate(P)
+    rel = np.abs(eg.visible - en.visible) / np.maximum(en.visible, 1)
+    assert rel.max() < 0.03, (eg.visible, en.visible)
+    assert np.nanmax(np.abs(eg.error - en.error)) < 2.0, (eg.error, en.error)
+    assert np.argmin(eg.E) == np.argmin(en.E)
+
+
 # ------------------------------------------------------------------ Cycles ground truth
 def _cycles_frames(rig, cams, poses, tmp):
     """Render each pose from each camera with Cycles (S's procedural subject material)."""
