@@ -347,3 +347,40 @@ def test_video_masks_follow_the_moving_subject(data):
             o, d = cam.rays(uv)
             hits = np.array([bvh.ray_cast(Vector(o.tolist()), Vector(di.tolist()))[0] is not None for di in d])
             assert (hits != mask[ys[pick], xs[pick]]).mean() <= 0.005, (name, i)
+
+
+def test_lens_distortion_applied_to_images_masks_and_landmarks(artifacts):
+    """With OpenCV distortion, the distorted mask pixel p shows the ideal ray through
+    round(undistort(p)), and landmark pixels are the distorted projections."""
+    import cv2
+    from mathutils import Vector
+
+    from mocap_addon.blender import synth
+    from mocap_addon.camera import undistort_pixels
+
+    dist = [-0.12, 0.03, 0.0005, -0.0005, 0.0]
+    paths = synth.generate(os.path.join(artifacts, "synth_test_dist"), preset="small_man", seed=2,
+                           stills=dict(size=(120, 96), layout="ring", n=4, fov_deg=70.0), video=None, samples=2,
+                           dist=dist, save_blend=False)
+    with open(paths["truth"]) as fh:
+        truth = json.load(fh)
+    npz = dict(np.load(paths["mesh"]))
+    bvh = _bvh(npz["still_verts"], npz["faces"])
+    cap = jobs.load_capture(paths["capture"])
+    shift = 0.0
+    for v in cap.views[:3]:
+        cam = Camera.from_dict(truth["cameras"][v.name], name=v.name)
+        assert np.allclose(cam.dist, dist) and np.allclose(v.dist, dist)
+        for lm, uv in v.landmarks.items():
+            X = np.array([truth["still"]["landmarks_3d"][lm]])
+            assert np.allclose(uv, cam.project(X, distort=True)[0], atol=1e-6)
+            shift = max(shift, float(np.abs(np.subtract(uv, cam.project(X)[0])).max()))
+        mask = cv2.imread(v.mask, cv2.IMREAD_GRAYSCALE) > 127
+        ys, xs = np.nonzero(cv2.dilate(mask.astype(np.uint8), np.ones((5, 5))))
+        p = np.stack([xs, ys], 1).astype(float)
+        ideal = np.round(undistort_pixels(p, cam.K, cam.dist))
+        inside = (ideal[:, 0] >= 0) & (ideal[:, 0] < 120) & (ideal[:, 1] >= 0) & (ideal[:, 1] < 96)
+        o, d = cam.rays(ideal[inside])
+        hits = np.array([bvh.ray_cast(Vector(o.tolist()), Vector(di.tolist()))[0] is not None for di in d])
+        assert (hits != mask[ys[inside], xs[inside]]).mean() <= 0.01, v.name
+    assert shift > 0.5  # the distortion really moves the landmarks (wide-angle ring)
