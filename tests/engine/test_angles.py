@@ -112,3 +112,30 @@ def test_motion_angles_are_exact_and_in_range(rig):
     assert tr["l"]["elbow_flexion"].max() == pytest.approx(140.0, abs=0.5)
     assert tr["l"]["forearm_twist"].max() == pytest.approx(80.0, abs=0.5)
     assert tr["l"]["forearm_twist"].min() == pytest.approx(-80.0, abs=0.5)
+
+
+def test_retarget_angles_from_joint_positions():
+    from mocap_addon.motions import match_source_joints, retarget_arm_angles
+
+    names = ["mixamorig:Hips", "mixamorig:Neck", "mixamorig:LeftArm", "mixamorig:LeftForeArm", "mixamorig:LeftHand",
+             "mixamorig:RightArm", "mixamorig:RightForeArm", "mixamorig:RightHand", "mixamorig:Spine"]
+    m = match_source_joints(names)
+    assert m["elbow_r"] == "mixamorig:RightForeArm" and m["shoulder_l"] == "mixamorig:LeftArm"
+    with pytest.raises(MocapError, match="wrist_l"):
+        match_source_joints([n for n in names if "LeftHand" not in n])
+    # figure facing -Y, Z up: left arm forward-flexed 90 deg with the elbow bent 90 deg upwards;
+    # right arm abducted 45 deg, straight
+    one = lambda v, w=None: np.array([v, v if w is None else w], float)
+    j = {"hips": one([0, 0, 1.0]), "neck": one([0, 0, 1.5]),
+         "shoulder_l": one([0.2, 0, 1.4]), "elbow_l": one([0.2, -0.3, 1.4]), "wrist_l": one([0.2, -0.3, 1.65], [-0.05, -0.3, 1.4]),
+         "shoulder_r": one([-0.2, 0, 1.4]), "elbow_r": one([-0.2 - 0.3 * np.sqrt(0.5), 0, 1.4 - 0.3 * np.sqrt(0.5)]),
+         "wrist_r": one([-0.2 - 0.55 * np.sqrt(0.5), 0, 1.4 - 0.55 * np.sqrt(0.5)])}
+    a = retarget_arm_angles(j)
+    assert a["l"]["shoulder_elevation"][0] == pytest.approx(90) and a["l"]["shoulder_plane"][0] == pytest.approx(90)
+    assert a["l"]["elbow_flexion"][0] == pytest.approx(90)
+    # arm forward, forearm up: no rotation (flexing from neutral lifts it); forearm across the
+    # belly: 90 deg internal rotation (internal is positive)
+    assert a["l"]["shoulder_rotation"][0] == pytest.approx(0, abs=1e-6)
+    assert a["l"]["shoulder_rotation"][1] == pytest.approx(90)
+    assert a["r"]["shoulder_elevation"][0] == pytest.approx(45) and a["r"]["shoulder_plane"][0] == pytest.approx(0)
+    assert a["r"]["elbow_flexion"][0] == pytest.approx(0, abs=1e-6)
