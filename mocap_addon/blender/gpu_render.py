@@ -140,6 +140,7 @@ class GPUPartRenderer:
         else:
             bidx, bw = _top4(rig.weights)
         self._bidx, self._bw = bidx, bw
+        self._variant = "_rigid" if rigid else ""
         self._fmt = gpu.types.GPUVertFormat()
         for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1), ("uvt", 2), ("fcol", 3)):
             self._fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
@@ -298,7 +299,7 @@ class GPUPartRenderer:
         t = self._target(("static", key, view), w, h, n_color=2)
         data = self._data_texture(S0[None], np.zeros((1, len(self.cameras), 2)),
                                   np.tile([0.0, 0.0, w, h], (1, len(self.cameras), 1)))
-        sh = gpu_shaders.get("static")
+        sh = gpu_shaders.get("static" + self._variant)
         vp = view_projection(self.cameras[view], self.near, self.far, roi=roi)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, w, h)
@@ -492,7 +493,7 @@ class GPUPartRenderer:
             rects[:, v] = np.where(empty, 0.0, np.concatenate([lo, hi], axis=1))
         data = self._data_texture(S, shifts, rects)
         t = self._target("tiles", FW, FH)
-        sh = gpu_shaders.get("crit")
+        sh = gpu_shaders.get("crit" + self._variant)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, FW, FH)
             t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)

@@ -20,6 +20,13 @@ _VERT_COMMON = """
 vec3 skin_pos(int k)
 {
   vec4 p = vec4(pos, 1.0);
+#ifdef RIGID
+  /* rigid skinning: the dominant bone only (3 texel fetches instead of 12) */
+  int b0 = int(bidx[0] + 0.5);
+  return vec3(dot(texelFetch(bones, ivec2(3 * b0, k), 0), p),
+              dot(texelFetch(bones, ivec2(3 * b0 + 1, k), 0), p),
+              dot(texelFetch(bones, ivec2(3 * b0 + 2, k), 0), p));
+#else
   vec3 o = vec3(0.0);
   for (int i = 0; i < 4; i++) {
     float w = bw[i];
@@ -31,6 +38,7 @@ vec3 skin_pos(int k)
     o += w * vec3(dot(r0, p), dot(r1, p), dot(r2, p));
   }
   return o;
+#endif
 }
 """
 
@@ -52,11 +60,12 @@ vec3 sample_atlas(vec2 t)
 """
 
 
-def _puppet_info(mode):
-    """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms)."""
+def _puppet_info(mode, rigid=False):
+    """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
+    ``rigid``: skin by the first (dominant) bone only."""
     import gpu
 
-    iface = gpu.types.GPUStageInterfaceInfo(f"mocap_puppet_{mode}_iface")
+    iface = gpu.types.GPUStageInterfaceInfo(f"mocap_puppet_{mode}{'_rigid' if rigid else ''}_iface")
     iface.smooth("VEC2", "v_uvt")
     iface.smooth("VEC3", "v_fcol")
     iface.smooth("FLOAT", "v_z")
@@ -64,6 +73,8 @@ def _puppet_info(mode):
     iface.flat("VEC4", "v_rect")
     iface.flat("VEC2", "v_shift")
     info = gpu.types.GPUShaderCreateInfo()
+    if rigid:
+        info.define("RIGID")
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "VEC4", "bidx")
     info.vertex_in(2, "VEC4", "bw")
@@ -201,11 +212,12 @@ void main()
 
 
 _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_info("crit"),
+             "static_rigid": lambda: _puppet_info("static", True), "crit_rigid": lambda: _puppet_info("crit", True),
              "reduce": _reduce_info, "flat": _flat_info}
 
 
 def get(name):
-    """The cached ``GPUShader`` ``name`` ('static', 'crit', 'reduce', 'flat'), created on first use."""
+    """The cached ``GPUShader`` ``name`` ('static', 'crit', '..._rigid', 'reduce', 'flat'), created on first use."""
     import gpu
 
     sh = _CACHE.get(name)
