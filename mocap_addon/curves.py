@@ -88,25 +88,34 @@ def _best_in_ranges(q_uv, q_dir, starts, stops, img, img_dir, cos_max):
     return best
 
 
-def significant_crossings(ms: ModelSilhouette, gap_m=0.02):
-    """(N,) bool: crossing points whose two 3D points (incoming/outgoing edge) are far apart or on
-    different body parts — occlusion junctions, not the zig-zag of a discrete mesh's contour."""
+def significant_crossings(ms: ModelSilhouette, gap_m=None, edge_factor=1.0, verts=None):
+    """(N,) bool: crossing points that are occlusion junctions, not the zig-zag of a discrete contour.
+
+    A crossing gives two surface points (end of the incoming edge, start of the outgoing one). It is
+    significant when they lie on different body parts, or further apart than ``gap_m`` (if given) or
+    than ``edge_factor`` times the longer of the two mesh edges (needs ``verts``; a zig-zag crossing
+    joins neighbouring edges, a junction joins distant surface points such as two fingers).
+    """
     c = np.flatnonzero(ms.crossing)
     out = np.zeros(len(ms.uv), bool)
     if len(c) == 0:
         return out
-    # crossing points come in consecutive pairs (end of incoming edge, start of outgoing edge)
     first = c[::2]    # the tracer never splits a pair across the start of the curve
     second = (first + 1) % len(ms.uv)
     gap = np.linalg.norm(ms.X[first] - ms.X[second], axis=1)
-    sig = (gap > gap_m) | (ms.part[first] != ms.part[second])
+    sig = ms.part[first] != ms.part[second]
+    if gap_m is not None:
+        sig |= gap > gap_m
+    if verts is not None:
+        le = lambda i: np.linalg.norm(verts[ms.edge[i, 0]] - verts[ms.edge[i, 1]], axis=1)  # noqa: E731
+        sig |= gap > edge_factor * np.maximum(le(first), le(second))
     out[first[sig]] = True
     out[second[sig]] = True
     return out
 
 
 def match_silhouettes(ms: ModelSilhouette, image_uv, max_angle_deg=45.0, near_px=4.0, min_segment_px=None,
-                      max_dist_px=None, slack_px=1.5, crossing_gap_m=0.02) -> CurveMatch:
+                      max_dist_px=None, slack_px=1.5, crossing_gap_m=0.02, verts=None) -> CurveMatch:
     """Register a model silhouette with an image silhouette (thesis 6.2, 6.3.2).
 
     Parameters
@@ -122,6 +131,8 @@ def match_silhouettes(ms: ModelSilhouette, image_uv, max_angle_deg=45.0, near_px
         unreliable.
     crossing_gap_m : float a crossing whose two surface points are further apart than this (or on
         different parts) is an occlusion junction; its neighbourhood is unreliable.
+    verts : (V, 3) mesh vertices, optional: also treat crossings whose surface points are further
+        apart than the longer of their edges as junctions (scale-free; catches fingers).
 
     Returns
     -------
@@ -141,7 +152,7 @@ def match_silhouettes(ms: ModelSilhouette, image_uv, max_angle_deg=45.0, near_px
     m_dir = tangents(m_uv, 2.0)
     i_dir = tangents(img, 2.0)
     # ---- body-part segments (a crossing also breaks a segment)
-    sig0 = significant_crossings(ms, gap_m=crossing_gap_m)
+    sig0 = significant_crossings(ms, gap_m=crossing_gap_m, verts=verts)
     brk = (ms.part != np.roll(ms.part, 1)) | (sig0 & ~np.roll(sig0, 1))
     if not brk.any():
         brk[0] = True
@@ -196,7 +207,7 @@ def match_silhouettes(ms: ModelSilhouette, image_uv, max_angle_deg=45.0, near_px
     nearest = cKDTree(img).query(m_uv, k=1)[0]
     reliable &= dist <= nearest + slack_px
     # crossings that signal an occlusion (a depth jump / another body part), and part changes
-    sig = significant_crossings(ms, gap_m=crossing_gap_m)
+    sig = significant_crossings(ms, gap_m=crossing_gap_m, verts=verts)
     change = np.flatnonzero((ms.part != np.roll(ms.part, 1)) | sig)
     if len(change):
         near = cKDTree(m_uv[change]).query(m_uv, k=1)[0] <= near_px

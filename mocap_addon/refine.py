@@ -176,10 +176,11 @@ class RefineParams:
     stall_rel: float = 0.01
     max_iterations: int = 800
     rounds: int = 3
-    exclude_parts: tuple = ("hand_l", "hand_r")
-    """Parts never used as deformation centres: the fingers' silhouettes are a tangle of occlusion
-    junctions and thin gaps (unreliable in the sense of 6.3.2); the hands follow the forearms and
-    their landmarks."""
+    edge_junctions: bool = True
+    """Also treat crossings joining surface points further apart than their edges as junctions."""
+    exclude_parts: tuple = ()
+    """Parts never used as deformation centres (e.g. ``("hand_l", "hand_r")`` for a model whose
+    fingers are not separated by junctions); by default every part is refined."""
 
 
 @dataclass
@@ -207,7 +208,7 @@ def correspondences(verts, faces, parts, cameras, image_curves, params: RefinePa
     for cam, curve in zip(cameras, image_curves):
         ms = model_silhouette(verts, faces, cam, parts, topo)
         cm = match_silhouettes(ms, curve, params.max_angle_deg, params.near_px, params.min_segment_px,
-                               params.max_dist_px)
+                               params.max_dist_px, verts=verts if params.edge_junctions else None)
         out.append((ms, cm))
     return out
 
