@@ -102,7 +102,11 @@ def opencv_loop(views, model_points, target_h, max_iter=100, tol=1e-4, patience=
 # ---------------------------------------------------------------------------- helpers
 def noisy(T, sigma, seed):
     rng = np.random.default_rng(seed)
-    return {k: (n, uv + rng.normal(0, sigma, uv.shape)) for k, (n, uv) in T.clean.items()}
+    out = {}
+    for k, (n, uv) in T.clean.items():
+        w, h = T.cameras[k].size
+        out[k] = (n, np.clip(uv + rng.normal(0, sigma, uv.shape), [-0.5, -0.5], [w - 0.5, h - 0.5]))
+    return out
 
 
 def views_of(T, obs, focal=True, **kw):
@@ -177,13 +181,18 @@ def main(argv=None):
     warnings.simplefilter("ignore", MocapWarning)
     sigmas = (0, 1, 2, 4, 8)
     seeds = range(1, 1 + (1 if a.quick else a.seeds))
-    truths = {s: make_truth(0.0, seed=s) for s in seeds}
+    # placements: the subject (ours, then the ground-truth module's big/small man presets) turned
+    # by a different yaw, the camera layout being the thesis's
+    setups = {1: (None, 20.0), 2: ("big_man", 65.0), 3: ("small_man", -30.0), 4: ("tall_woman", 120.0)}
+    truths = {s: make_truth(0.0, seed=s, preset=setups[(s - 1) % 4 + 1][0], yaw_deg=setups[(s - 1) % 4 + 1][1])
+              for s in seeds}
     g = truths[seeds[0]].generic
     model_pts = {n: g.verts[i] for n, i in g.landmarks.items()}
     print("Calibration bench: setup 3 (nothing given), 6 views 720x576, thesis Table 4.2/4.3 layout, known focal "
           f"lengths, landmarks where visible; {len(seeds)} subject placement(s) x seeded noise")
     for s, T in truths.items():
-        print(f"  seed {s}: landmarks per view {[len(T.clean[k][0]) for k in T.clean]}, focal px "
+        print(f"  placement {s} (subject {setups[(s - 1) % 4 + 1][0] or 'calib_truth'}, yaw "
+              f"{setups[(s - 1) % 4 + 1][1]:.0f} deg, height {T.subject.height():.2f} m): landmarks per view {[len(T.clean[k][0]) for k in T.clean]}, focal px "
               f"{[round(T.cameras[k].focal) for k in T.cameras]}")
     rows = {}
     times = {"ours": [], "ours+BA": [], "opencv": [], "thesis": []}
@@ -246,9 +255,31 @@ def main(argv=None):
     print(f"  sigma=8: stopped by rule in {R8['stop'] * 100:.0f}% of runs, mean {R8['iters']:.1f} iterations, "
           f"best iterate #{R8['best']:.1f}; reprojection {R8['rep']:.2f} px, landmark {R8['lm']:.2f} cm, rotation "
           f"{R8['rot']:.2f} deg")
-    print("\nDrift (sigma=2, first placement): mean reprojection px per iteration")
-    print("  ours  :", " ".join(f"{e['mean_px']:.3f}" for e in hist_ours[:12]), "...", f"(best #{np.argmin([e['mean_px'] for e in hist_ours]) + 1} of {len(hist_ours)})")
-    print("  thesis:", " ".join(f"{e['mean_px']:.3f}" for e in hist_thesis[:12]), "...", f"(best #{np.argmin([e['mean_px'] for e in hist_thesis]) + 1} of {len(hist_thesis)})")
+    print("\nDrift: errors against the truth at every iterate of the loop (first placement; lm cm / rot deg / "
+          "reprojection px); 'thesis' = plain POSIT, unit ray weights, scale fixed only at the end")
+    T = truths[seeds[0]]
+    for sig in (2, 8):
+        obs = noisy(T, sig, 100 * seeds[0] + sig)
+        vs = views_of(T, obs)
+        for lab, kw in (("ours", {}), ("thesis", dict(polish=False, weights=None, gauge_each_iter=False))):
+            rec = []
+
+            def cb(it, R, t, K, P, L):
+                Y = np.array([T.points[n] for n in L])
+                s_, Rs, Ts = similarity_fit(P, Y)
+                lm = np.linalg.norm(s_ * P @ Rs.T + Ts - Y, axis=1).mean() * 100
+                rot = np.mean([rotation_angle_deg(R[j] @ Rs.T, T.cameras[k].R) for j, k in enumerate(obs)])
+                rec.append((lm, rot))
+            r = calibrate(vs, model_pts, on_iter=cb, subject_height_m=T.subject.height(), model_height_m=g.height(),
+                          **kw)
+            h = [e["mean_px"] for e in r.history]
+            pick = sorted(set([0, 1, 2, 3, 5, 8, 12, len(rec) - 1]) & set(range(len(rec))))
+            lm_all = np.array([x[0] for x in rec])
+            drift = lm_all[-1] - lm_all.min()
+            print(f"  sigma={sig} {lab:6s}: " + "  ".join(f"#{i + 1}: {rec[i][0]:.2f}/{rec[i][1]:.2f}/{h[i]:.2f}"
+                                                        for i in pick)
+                  + f"  | stop #{len(rec)} ({'rule' if r.converged else 'cap'}), best #{r.best_iter}, landmark "
+                    f"drift after its minimum {drift:.3f} cm")
 
     to, tb, tt, tc = (np.mean(times[k]) * 1000 for k in ("ours", "ours+BA", "thesis", "opencv"))
     print(f"\nWall time (sigma=2, 6 views, known focal, best of {a.repeats} on the shared 2-core machine):")

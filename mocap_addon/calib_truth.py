@@ -234,6 +234,7 @@ def make_truth(sigma=0.0, seed=0, layout="thesis", arm_deg=40.0, step=True, yaw_
         noise = rng.normal(0.0, sigma, uv.shape) if sigma > 0 else np.zeros_like(uv)
         sel = np.flatnonzero(vis)
         clean[vn] = ([names[i] for i in sel], uv[sel])
-        obs[vn] = ([names[i] for i in sel], uv[sel] + noise[sel])
+        w, h = cam.size   # a click cannot leave the photo
+        obs[vn] = ([names[i] for i in sel], np.clip(uv[sel] + noise[sel], [-0.5, -0.5], [w - 0.5, h - 0.5]))
     return Truth(generic=g, subject=subj, pose=pose, verts=verts, heads=heads, tails=tails,
                  points={n: P[i] for i, n in enumerate(names)}, cameras=cameras, observations=obs, clean=clean)

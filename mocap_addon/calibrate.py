@@ -204,7 +204,7 @@ def _validate(views, model_points):
 # ---------------------------------------------------------------------------- the loop
 def calibrate(views, model_points, subject_height_m=None, model_height_m=None, bundle=False,
               max_iter=100, tol=1e-4, patience=3, weights="pixel", polish=True, fail_px=50.0,
-              bundle_kwargs=None, loop_focal=False):
+              bundle_kwargs=None, loop_focal=False, gauge_each_iter=True, on_iter=None):
     """Calibrate the cameras and reconstruct the landmarks (thesis ch. 4, setups 1-3).
 
     Parameters
@@ -222,6 +222,10 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     loop_focal : bool, also refine unknown focal lengths inside the loop after it converged with
         the initial ones (coordinate descent; slow and weak). By default they are held in the loop
         and freed in the final joint least squares, which then always runs for unknown focals.
+    gauge_each_iter : bool, re-fix the metric scale after every triangulation (setup 3); False lets
+        the plain alternation's scale drift as in the thesis (it is fixed once at the end).
+    on_iter : callable ``(iteration, R (V,3,3), t (V,3), K (V,3,3), P (N,3), names)``, optional
+        — observes every iterate (e.g. to measure drift against ground truth).
     fail_px : float, a best iterate whose mean error exceeds this raises :class:`MocapError`.
 
     Returns
@@ -328,15 +332,15 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     phase = 1
     for it in range(1, n_loop + 1):
         obj = np.broadcast_to(P, (V, N, 3))
-        Rn, tn, _ = posit_batch(obj, pix, mask, K, tol=1e-6 if polish else 1e-8)
+        Rn, tn, _ = posit_batch(obj, pix, mask, K, tol=1e-6 if polish else 1e-8, R0=R, t0=t)
         if polish or loop_free.any():
-            Rn, tn, K, _ = refine_pose(obj, pix, mask, K, Rn, tn, free_focal=loop_free, n_iter=3 if polish else 2,
+            Rn, tn, K, _ = refine_pose(obj, pix, mask, K, Rn, tn, free_focal=loop_free, n_iter=2,
                                        prior_f=prior, prior_sigma_log=0.05, f_bounds=fb)
         Pn = _triangulate(Rn, tn, K, pix, mask, weights, ref=P.mean(0))
         bad = ~np.all(np.isfinite(Pn), 1)
         if bad.any():
             Pn[bad] = P[bad]
-        if setup == 3 and target_h is not None:   # keep the metric gauge every iteration
+        if setup == 3 and target_h is not None and gauge_each_iter:   # keep the metric gauge every iteration
             h = landmark_height(dict(zip(L, Pn)))
             if h:
                 s = target_h / h
@@ -350,6 +354,8 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         else:
             drot = dpos = None       # no previous cameras (setup 3, first iteration)
         R, t, P = Rn, tn, Pn
+        if on_iter is not None:
+            on_iter(it, R, t, K, P, L)
         history.append({"iter": it, "mean_px": err, "rot_change_deg": drot, "pos_change_m": dpos, "phase": phase})
         if best is None or err < best[0]:
             best = (err, it, R.copy(), t.copy(), K.copy(), P.copy())

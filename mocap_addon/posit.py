@@ -93,7 +93,7 @@ def _normalized(img, K):
 
 
 # ---------------------------------------------------------------------------- POSIT
-def posit_batch(obj, img, mask, K, max_iter=100, tol=1e-8):
+def posit_batch(obj, img, mask, K, max_iter=100, tol=1e-8, R0=None, t0=None):
     """POSIT for ``V`` views at once.
 
     Parameters
@@ -104,6 +104,8 @@ def posit_batch(obj, img, mask, K, max_iter=100, tol=1e-8):
     K : (V, 3, 3) float64 intrinsics (known focal length).
     max_iter : int, cap on POSIT iterations.
     tol : float, stop when ``max |eps^n - eps^(n-1)| < tol`` in every view (step 6 of 4.1.3).
+    R0, t0 : (V, 3, 3), (V, 3), optional previous poses: the perspective terms ``eps_i`` start from
+        them instead of 0 (warm start inside the calibration loop; same fixed point, fewer iterations).
 
     Returns
     -------
@@ -119,7 +121,12 @@ def posit_batch(obj, img, mask, K, max_iter=100, tol=1e-8):
     A = (obj - Mo[:, None]) * w[..., None]                         # (V, N, 3), masked
     # pseudo-inverse B = (A^T A)^-1 A^T (eq. 4.10), per view
     B = inv3(np.einsum("vni,vnj->vij", A, A)) @ np.transpose(A, (0, 2, 1))   # (V, 3, N)
-    eps = np.zeros((V, N))
+    if R0 is not None and t0 is not None:
+        kz = R0[:, 2]
+        Zo0 = np.einsum("vk,vk->v", kz, Mo) + t0[:, 2]
+        eps = np.einsum("vnk,vk->vn", A, kz) / np.where(np.abs(Zo0) < 1e-9, 1e-9, Zo0)[:, None]
+    else:
+        eps = np.zeros((V, N))
     for it in range(1, max_iter + 1):
         xe = xn * (1.0 + eps)[..., None] * w[..., None]           # x_i (1 + eps_i)
         xo = xe.sum(1) / cnt[:, None]                              # image of the centroid
