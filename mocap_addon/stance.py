@@ -53,20 +53,41 @@ def _stance_bones(rig):
     return out
 
 
-def _pose_from_params(rig, joints, x):
-    pose = identity_pose(rig)
+def _param_layout(joints):
+    """(J, 3) index map from the parameter vector into per-joint rotation vectors (-1 = zero)."""
+    idx = np.full((len(joints), 3), -1)
     o = 0
-    for b, kind in joints:
+    for k, (_, kind) in enumerate(joints):
         if kind == "ball":
-            pose[b] = so3_exp(x[o:o + 3])
+            idx[k] = [o, o + 1, o + 2]
             o += 3
         elif kind == "hinge":          # about the bone's local x (rotation-plane normal)
-            pose[b] = so3_exp(np.array([x[o], 0.0, 0.0]))
+            idx[k, 0] = o
             o += 1
         else:                          # twist about the bone's own axis (local y)
-            pose[b] = so3_exp(np.array([0.0, x[o], 0.0]))
+            idx[k, 1] = o
             o += 1
+    return idx
+
+
+def _pose_from_params(rig, joints, x, layout=None):
+    idx = _param_layout(joints) if layout is None else layout
+    xx = np.concatenate([x, [0.0]])
+    pose = identity_pose(rig)
+    pose[[b for b, _ in joints]] = so3_exp(xx[idx])        # one batched Rodrigues
     return pose
+
+
+def _fk(parents, rest, local, pose):
+    """Forward kinematics with precomputed ``local = Rest_parent^-1 @ Rest_b`` (B, 4, 4)."""
+    G = np.empty_like(rest)
+    L = np.zeros_like(rest)
+    L[:, :3, :3] = pose
+    L[:, 3, 3] = 1.0
+    for b in range(len(parents)):
+        p = parents[b]
+        G[b] = (rest[b] if p < 0 else G[p] @ local[b]) @ L[b]
+    return G
 
 
 def _n_params(joints):
@@ -104,11 +125,17 @@ def fit_stance(rig, points: dict, reg=0.02, max_nfev=60):
     joints = _stance_bones(rig)
     nj = _n_params(joints)
     rest = rest_matrices(rig)
-    inv_rest = np.linalg.inv(rest)
+    inv_rest = np.zeros_like(rest)          # rigid inverse, no LAPACK
+    inv_rest[:, :3, :3] = np.transpose(rest[:, :3, :3], (0, 2, 1))
+    inv_rest[:, :3, 3] = -np.einsum("bji,bj->bi", rest[:, :3, :3], rest[:, :3, 3])
+    inv_rest[:, 3, 3] = 1.0
+    parents = [int(p) for p in rig.bone_parents]
+    local = np.stack([rest[b] if p < 0 else inv_rest[p] @ rest[b] for b, p in enumerate(parents)])
+    layout = _param_layout(joints)
 
     def landmarks_of(x):
-        pose = _pose_from_params(rig, joints, x[7:])
-        G = forward_kinematics(rig, pose)
+        pose = _pose_from_params(rig, joints, x[7:], layout)
+        G = _fk(parents, rest, local, pose)
         S = G @ inv_rest
         A = np.einsum("lb,bij->lij", W, S[:, :3, :])
         X = np.einsum("lij,lj->li", A, Xh)
