@@ -295,7 +295,16 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         R = np.stack([v.camera.R for v in views])
         t = np.stack([v.camera.t for v in views])
         P = _triangulate(R, t, K, pix, mask, weights)
-        P = np.where(np.isfinite(P), P, G0)
+        refused = ~np.all(np.isfinite(P), 1)
+        for i in np.flatnonzero(refused):
+            warn.append(f"landmark {L[i]} could not be triangulated from the given cameras (nearly parallel "
+                        f"rays); it is left out")
+        if refused.sum() > N - 4:
+            raise MocapError(f"only {N - int(refused.sum())} landmarks could be triangulated from the given cameras "
+                             f"(their rays are nearly parallel: are the cameras at the same place?)")
+        if refused.any():
+            P[refused] = G0[refused] - G0.mean(0) + np.nanmean(P, 0)   # placeholder, masked out below
+            mask[:, refused] = False
     else:
         for j, v in enumerate(views):
             check_configuration(G0[mask[j]], v.name, [n for n, m in zip(L, mask[j]) if m])
@@ -418,6 +427,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
             P = c + (P - c) * scale
             R, t = _transform_cameras(R, t, scale, np.eye(3), (1 - scale) * c)
 
+    keep = mask.any(0)
     res = reprojection_residuals(np.broadcast_to(P, (V, N, 3)), pix, mask, K, R, t)
     rn = np.linalg.norm(res, axis=2)
     all_r = rn[mask]
@@ -440,7 +450,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
             warnings.warn(msg, MocapWarning, stacklevel=2)
     view_err = {v.name: float(rn[j, mask[j]].mean()) for j, v in enumerate(views)}
     view_max = {v.name: float(rn[j, mask[j]].max()) for j, v in enumerate(views)}
-    lm_err = {n: float(rn[mask[:, i], i].mean()) for i, n in enumerate(L)}
+    lm_err = {n: float(rn[mask[:, i], i].mean()) for i, n in enumerate(L) if keep[i]}
     resid = {v.name: {n: float(rn[j, i]) for i, n in enumerate(L) if mask[j, i]} for j, v in enumerate(views)}
     mean_err = float(all_r.mean())
     if mean_err > fail_px:
@@ -459,7 +469,8 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     if loop_info:
         Rl, tl, Kl = loop_info.pop("cameras")
         loop_info["raw"] = (Rl, tl, Kl, loop_info.pop("points"))
-    return CalibrationResult(cameras=cams, points={n: P[i].copy() for i, n in enumerate(L)}, view_errors=view_err,
+    return CalibrationResult(cameras=cams, points={n: P[i].copy() for i, n in enumerate(L) if keep[i]},
+                             view_errors=view_err,
                              view_max=view_max, landmark_errors=lm_err, residuals=resid, mean_error=mean_err,
                              std_error=float(all_r.std()), history=history, best_iter=best_it, converged=converged,
                              stop_reason=stop, setup=setup, given=given, focal_estimated=focal_info, loop=loop_info,

@@ -207,3 +207,13 @@ def test_coplanar_view_and_non_convergence(truth2):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MocapWarning)
             calibrate(scrambled, M, fail_px=10.0)
+
+
+def test_setup1_refuses_parallel_rays(truth2):
+    T = truth2
+    c1 = T.cameras["cam1"]
+    twin = c1.copy(t=c1.t + np.array([0.001, 0.0, 0.0]))            # 1 mm baseline at 18 m: parallel rays
+    obs = T.observations["cam1"]
+    vs = [View("a", obs, c1.size, camera=c1, fixed=True), View("b", obs, c1.size, camera=twin, fixed=True)]
+    with pytest.raises(MocapError, match="could be triangulated"):
+        calibrate(vs, _model(T))
