@@ -36,6 +36,7 @@ from . import gpu_shaders
 from .gpu_util import buffer_to_numpy, float_texture, init_gpu, matrix_to_gpu, view_projection
 
 EMPTY_Z = 1e30
+ALIGN = 8
 BLOCK = 16
 PAD = 2
 
@@ -103,6 +104,9 @@ class GPUPartRenderer:
         Coarser cell for the moving triangles that occlude but are not scored during a part search (the
         forearm and hand while the upper arm is searched): 1,144 -> 246 triangles on the sample rig.
         Values <= ``lod_cell`` render them at image detail.
+    mipmaps : bool
+        Trilinear filtering with mipmaps (thesis 7.4) through a hidden Blender image; otherwise
+        bilinear without mipmaps.
     cull_back : bool
         Skip back-facing triangles (the mesh's outward winding; turn off for meshes with flipped
         normals).
@@ -111,7 +115,7 @@ class GPUPartRenderer:
     """
 
     def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
-                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.03, cull_back=True):
+                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.03, cull_back=True, mipmaps=True):
         import gpu
 
         self.renderer_name = init_gpu()
@@ -121,6 +125,8 @@ class GPUPartRenderer:
         self.rigid, self.penalty, self.max_batch = rigid, float(occlusion_penalty), int(max_batch)
         self.near, self.far = near, far
         self.cull = "BACK" if cull_back else "NONE"
+        self.mipmaps = bool(mipmaps)
+        self._atlas_image = None
         vparts = rig.vertex_parts()
         fine = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
         coarse = (cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), occluder_cell, vparts)
@@ -217,7 +223,7 @@ class GPUPartRenderer:
             atlas[r:r + i.shape[0], :i.shape[1], :3] = i / 255.0
             r += i.shape[0]
         self._atlas_row0 = row0
-        self._atlas = float_texture(atlas)
+        self._atlas = self._mipmapped_texture(atlas) if self.mipmaps else float_texture(atlas)
         if textures.face_visible.shape[1] != self.n_faces:
             raise MocapError(f"textures were learned on {textures.face_visible.shape[1]} triangles, the renderer "
                              f"draws {self.n_faces}; learn them with renderer.learn_textures() or pass "
@@ -225,6 +231,30 @@ class GPUPartRenderer:
         self.textures = textures
         self._vbo, self._corner = zip(*[self._view_vbo(textures, v) for v in range(len(self.cameras))])
         self._ibo_cache.clear()  # batches hold the old texture buffers
+
+    def _mipmapped_texture(self, atlas):
+        """GPU texture with mipmaps and trilinear filtering through a (hidden) Blender image."""
+        import bpy
+        import gpu
+
+        self.free()
+        h, w = atlas.shape[:2]
+        img = bpy.data.images.new(".mocap_texture_atlas", w, h, alpha=True, float_buffer=True)
+        img.colorspace_settings.name = "Non-Color"
+        img.pixels.foreach_set(np.ascontiguousarray(atlas, np.float32).ravel())
+        self._atlas_image = img
+        return gpu.texture.from_image(img)
+
+    def free(self) -> None:
+        """Remove the Blender image holding the mipmapped texture atlas (if any)."""
+        import bpy
+
+        img, self._atlas_image = self._atlas_image, None
+        if img is not None:
+            try:
+                bpy.data.images.remove(img)
+            except ReferenceError:
+                pass
 
     def set_frame(self, images) -> None:
         """Real images of the current frame: view name -> (H, W, 3) uint8 RGB (row 0 = top)."""
@@ -418,6 +448,8 @@ class GPUPartRenderer:
         y0 = int(np.clip(np.floor(uv[:, 1].min()) - 2, 0, h - 1))
         x1 = int(np.clip(np.ceil(uv[:, 0].max()) + 3, x0 + 1, w))
         y1 = int(np.clip(np.ceil(uv[:, 1].max()) + 3, y0 + 1, h))
+        x0 -= x0 % ALIGN                      # same fragment-quad grid as a full-frame render
+        y1 = min(h, y1 + (h - y1) % ALIGN)
         return (x0, y0, x1, y1)
 
     def end_part(self) -> None:
@@ -468,6 +500,13 @@ class GPUPartRenderer:
         S = batched_skinning(self.rig, P["pose"], poses, P["moving"], P["root_offset"], G0=P["G0"],
                              inv_rest=self._inv_rest)
         win = self._windows(S)
+        # window origins aligned to ALIGN px (relative to the ROI's bottom-left, itself aligned to the
+        # image) keep the fragment quads/blocks, hence mipmap LOD, identical whatever tile a hypothesis
+        # lands in (batched == single == full-frame render)
+        for v in range(nV):
+            x0, y0, x1, y1 = P["views"][v]["roi"]
+            win[:, v, 0] -= (win[:, v, 0] - x0) % ALIGN
+            win[:, v, 3] += (y1 - win[:, v, 3]) % ALIGN
         size = win[..., 2:] - win[..., :2]
         tw = int(max(1, size[..., 0].max()))
         th = int(max(1, size[..., 1].max()))
@@ -482,9 +521,10 @@ class GPUPartRenderer:
         rects = np.zeros((K, nV, 4))
         for v in range(nV):
             x0, y0, x1, y1 = P["views"][v]["roi"]
-            # window origin in ROI-GL coordinates (bottom-left): x = wx0 - x0, y = y1 - (wy0 + th)
+            # window origin in ROI-GL coordinates (bottom-left): x = wx0 - x0, y = y1 - wy1 (the tile's
+            # top edge sits on the window's top; tiles are taller than any window)
             gx = win[:, v, 0] - x0
-            gy = y1 - win[:, v, 1] - th
+            gy = y1 - win[:, v, 3]
             shifts[:, v, 0] = origin[:, v, 0] - gx
             shifts[:, v, 1] = origin[:, v, 1] - gy
             lo = np.maximum(origin[:, v], shifts[:, v])

@@ -45,17 +45,9 @@ vec3 skin_pos(int k)
 _FRAG_COMMON = """
 vec3 sample_atlas(vec2 t)
 {
-  vec2 p = t - 0.5;
-  vec2 f = fract(p);
-  ivec2 i0 = ivec2(floor(p));
-  ivec2 mx = textureSize(atlas, 0) - 1;
-  ivec2 a = clamp(i0, ivec2(0), mx);
-  ivec2 b = clamp(i0 + 1, ivec2(0), mx);
-  vec3 c00 = texelFetch(atlas, ivec2(a.x, a.y), 0).rgb;
-  vec3 c10 = texelFetch(atlas, ivec2(b.x, a.y), 0).rgb;
-  vec3 c01 = texelFetch(atlas, ivec2(a.x, b.y), 0).rgb;
-  vec3 c11 = texelFetch(atlas, ivec2(b.x, b.y), 0).rgb;
-  return mix(mix(c00, c10, f.x), mix(c01, c11, f.x), f.y);
+  /* hardware filtering: bilinear (Python float textures sample linearly, clamped) or trilinear with
+     mipmaps (atlas from a Blender image, gpu.texture.from_image) */
+  return texture(atlas, t / vec2(textureSize(atlas, 0))).rgb;
 }
 """
 

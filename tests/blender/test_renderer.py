@@ -127,8 +127,10 @@ def test_depth_order_arm_in_front_of_arm(rig):
 @pytest.mark.parametrize("occluder_cell", [0.0, 0.03])
 def test_batched_single_and_faithful_agree(rig, occluder_cell):
     """The fast path (static body once, part tiles, GPU reduction) computes the thesis's criterion:
-    identical pixel counts to the full-frame CPU path when the occluders are at image detail, within
-    a few percent when the moving occluders (forearm, hand) use the coarse LOD."""
+    the same pixel counts as the full-frame CPU path (up to edge pixels whose centre lies within the
+    rasteriser's 1/256 px snapping of an edge, which can flip with the tile position) when the
+    occluders are at image detail, within a few percent when the moving occluders (forearm, hand)
+    use the coarse LOD; batched equals single the same way."""
     from mocap_addon.blender.gpu_render import GPUPartRenderer
 
     size = (240, 180)
@@ -148,11 +150,11 @@ def test_batched_single_and_faithful_agree(rig, occluder_cell):
         P[k, ub[0]] = axis_angle(a, np.linalg.norm(a))
     batch = r.evaluate(P)
     single = [r.evaluate(P[k]) for k in range(12)]
-    assert np.allclose(batch.E, [s.E[0] for s in single], atol=1e-3)
-    assert np.array_equal(batch.visible, np.concatenate([s.visible for s in single]))
+    assert np.abs(batch.visible - np.concatenate([s.visible for s in single])).max() <= 2
+    assert np.allclose(batch.E, [s.E[0] for s in single], rtol=0.01, atol=0.5)
     faithful = r.evaluate_faithful(P, [PARTS.index("upper_arm_l")])
     if occluder_cell == 0.0:
-        assert np.array_equal(batch.visible, faithful.visible)
+        assert np.abs(batch.visible - faithful.visible).max() <= 2
         assert np.nanmax(np.abs(batch.error - faithful.error)) < 0.6  # float vs 8-bit rounding
     else:
         assert np.max(np.abs(batch.visible - faithful.visible) / np.maximum(faithful.visible, 1)) < 0.05
@@ -171,7 +173,7 @@ def test_gpu_matches_numpy_reference(rig):
             _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
     rng = np.random.default_rng(5)
     pose = identity_pose(rig)
-    g = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=0.0, cull_back=False)
+    g = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=0.0, cull_back=False, mipmaps=False)
     n = NumpyPartRenderer(rig, cams, rigid=True, faces=g.faces)
     tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
     ts = g.learn_textures(tex, pose)
