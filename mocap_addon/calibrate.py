@@ -341,7 +341,9 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     phase = 1
     for it in range(1, n_loop + 1):
         obj = np.broadcast_to(P, (V, N, 3))
-        Rn, tn, _ = posit_batch(obj, pix, mask, K, tol=1e-6 if polish else 1e-8, R0=R, t0=t)
+        # with the Gauss-Newton polish after it, POSIT need not be iterated to machine precision
+        Rn, tn, _ = posit_batch(obj, pix, mask, K, max_iter=20 if polish else 100, tol=1e-5 if polish else 1e-8,
+                                R0=R, t0=t)
         if polish or loop_free.any():
             Rn, tn, K, _ = refine_pose(obj, pix, mask, K, Rn, tn, free_focal=loop_free, n_iter=2,
                                        prior_f=prior, prior_sigma_log=0.05, f_bounds=fb)

@@ -400,7 +400,7 @@ def estimate_focal_batch(obj, img, mask, sizes, principal_points=None, fov_range
     og = np.repeat(obj, n_grid, 0)
     ig = np.repeat(img, n_grid, 0)
     mg = np.repeat(mask, n_grid, 0)
-    Rg, tg, _ = posit_batch(og, ig, mg, Kg)
+    Rg, tg, _ = posit_batch(og, ig, mg, Kg, max_iter=15, tol=1e-4)      # a grid sample, polished below
     Rg, tg, _, gi = refine_pose(og, ig, mg, Kg, Rg, tg, n_iter=3)
     cost = (gi["rms"] ** 2).reshape(V, n_grid) * mask.sum(1)[:, None]
     if prior_f is not None:
