@@ -73,12 +73,24 @@ class _Target:
         self.depth = gpu.types.GPUTexture((self.w, self.h), format="DEPTH_COMPONENT32F")
         self.fb = gpu.types.GPUFrameBuffer(depth_slot=self.depth, color_slots=tuple(self.color))
         self.buf = gpu.types.Buffer("FLOAT", self.w * self.h * 4)
+        self._bufs = {}
 
-    def read(self, slot=0) -> np.ndarray:
-        """(h, w, 4) float32 of colour slot ``slot``, GL row order (row 0 = bottom)."""
+    def read(self, slot=0, w=None, h=None) -> np.ndarray:
+        """(h, w, 4) float32 of the bottom-left ``w x h`` of colour slot ``slot`` (GL rows: 0 = bottom)."""
+        import gpu
+
+        w = self.w if w is None else int(w)
+        h = self.h if h is None else int(h)
+        buf = self.buf
+        if w * h != self.w * self.h:
+            buf = self._bufs.get((w, h))
+            if buf is None:
+                if len(self._bufs) > 8:
+                    self._bufs.clear()
+                buf = self._bufs[(w, h)] = gpu.types.Buffer("FLOAT", w * h * 4)
         with self.fb.bind():
-            self.fb.read_color(0, 0, self.w, self.h, 4, slot, "FLOAT", data=self.buf)
-        return np.array(self.buf).reshape(self.h, self.w, 4)
+            self.fb.read_color(0, 0, w, h, 4, slot, "FLOAT", data=buf)
+        return np.array(buf).reshape(h, w, 4)
 
 
 class GPUPartRenderer:
@@ -106,7 +118,8 @@ class GPUPartRenderer:
         Values <= ``lod_cell`` render them at image detail.
     mipmaps : bool
         Trilinear filtering with mipmaps (thesis 7.4) through a hidden Blender image; otherwise
-        bilinear without mipmaps.
+        hardware bilinear. Off by default: the textures come from the same cameras at about the same
+        scale (mip level ~0) and on llvmpipe trilinear costs ~45 % more CPU per evaluation.
     cull_back : bool
         Skip back-facing triangles (the mesh's outward winding; turn off for meshes with flipped
         normals).
@@ -115,7 +128,7 @@ class GPUPartRenderer:
     """
 
     def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
-                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.03, cull_back=True, mipmaps=True):
+                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.03, cull_back=True, mipmaps=False):
         import gpu
 
         self.renderer_name = init_gpu()
@@ -289,6 +302,13 @@ class GPUPartRenderer:
             if len(self._targets) > 16:
                 self._targets.clear()
             t = self._targets[key] = _Target(w, h, n_color)
+        return t
+
+    def _pass_target(self, key, w, h):
+        """A target at least ``w x h`` (capacity rounded up to 64 px, so varying tile layouts reuse it)."""
+        t = self._targets.get(key)
+        if t is None or t.w < w or t.h < h or t.w * t.h > 4 * max(w * h, 4096):
+            t = self._targets[key] = _Target(-(-w // 64) * 64, -(-h // 64) * 64)
         return t
 
     def _data_texture(self, S, shifts, rects):
@@ -532,7 +552,7 @@ class GPUPartRenderer:
             empty = np.any(size[:, v] <= 0, axis=1)[:, None]
             rects[:, v] = np.where(empty, 0.0, np.concatenate([lo, hi], axis=1))
         data = self._data_texture(S, shifts, rects)
-        t = self._target("tiles", FW, FH)
+        t = self._pass_target("tiles", FW, FH)
         sh = gpu_shaders.get("crit" + self._variant)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, FW, FH)
@@ -547,7 +567,7 @@ class GPUPartRenderer:
             gpu.state.depth_test_set("NONE")
         rtw, rth = tw // BLOCK, th // BLOCK
         RW, RH = ncols * rtw, nrows * rth
-        r = self._target("reduce", RW, RH)
+        r = self._pass_target("reduce", RW, RH)
         rs = gpu_shaders.get("reduce")
         with r.fb.bind():
             gpu.state.viewport_set(0, 0, RW, RH)
@@ -556,7 +576,7 @@ class GPUPartRenderer:
             rs.uniform_int("rtile", (rtw, rth))
             rs.uniform_int("block", BLOCK)
             self._quad.draw(rs)
-        red = r.read(0)  # (RH, RW, 4)
+        red = r.read(0, RW, RH)  # (RH, RW, 4)
         sums = red.reshape(nrows, rth, ncols, rtw, 4).sum(axis=(1, 3), dtype=np.float64).reshape(-1, 4)[:n_tiles]
         return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
 
