@@ -23,6 +23,7 @@ with the silhouette refinement when that bridge is available).
 """
 from __future__ import annotations
 
+import json
 import time
 
 import bpy
@@ -204,7 +205,16 @@ def build_intermediate_in_scene(scene, capture=None, arm_obj=None, mesh_obj=None
     col = views_io.mocap_collection(scene)
     new_arm, new_mesh = rig_builder.build_rig_objects(subject, name=name, collection=col, scene=scene,
                                                       generated="intermediate")
-    new_mesh["mocap_landmarks"] = __import__("json").dumps({k: int(v) for k, v in subject.landmarks.items()})
+    new_mesh["mocap_landmarks"] = json.dumps({k: int(v) for k, v in subject.landmarks.items()})
+    if info.get("pose") is not None:
+        # the subject rig's rest IS the fitted stance; keep the generic-rig pose that produced it
+        # (local rotations in the generic rig's rest frames, quaternions w x y z) for retargeting
+        from scipy.spatial.transform import Rotation
+
+        q = Rotation.from_matrix(info["pose"]).as_quat()[:, [3, 0, 1, 2]]
+        new_arm["mocap_stance_pose"] = json.dumps({b: [round(float(x), 8) for x in q[i]]
+                                                   for i, b in enumerate(rig.bone_names)
+                                                   if not np.allclose(q[i], [1, 0, 0, 0])})
     if st is not None:
         for k, v in (("intermediate_armature", new_arm), ("intermediate_mesh", new_mesh)):
             if hasattr(st, k):

@@ -58,6 +58,8 @@ def test_build_from_capture_lines_up_with_the_clicks(scene, truth, tmp_path):
     col = bpy.data.collections["Mocap"]
     assert arm.name in col.objects and mesh.name in col.objects and mesh.parent == arm
     assert st.intermediate_armature == arm and st.intermediate_mesh == mesh
+    stance = json.loads(arm["mocap_stance_pose"])          # the generic pose behind the rest = stance
+    assert "upperarm01.L" in stance and "lowerleg01.R" in stance
     after = np.array([v.co[:] for v in generic.data.vertices])
     assert np.array_equal(before, after)                                  # generic untouched
     # the solved Blender cameras project the new mesh's landmark vertices onto the clicks
