@@ -35,14 +35,15 @@ THESIS_EVALS_PER_S = 180.0
 
 
 def _rate(fn, n_per_call, seconds):
+    """(evaluations per wall second, CPU milliseconds per evaluation summed over all threads)."""
     fn()  # warm-up (shader compile, allocations)
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while True:
         fn()
         n += n_per_call
         dt = time.perf_counter() - t0
         if dt >= seconds:
-            return n / dt
+            return n / dt, 1000.0 * (time.process_time() - c0) / n
 
 
 def main(argv=None):
@@ -52,6 +53,7 @@ def main(argv=None):
     ap.add_argument("--population", type=int, default=256, help="hypotheses cycled through")
     ap.add_argument("--cycles", action="store_true", help="Cycles-rendered textures and frames")
     ap.add_argument("--lod-cell", type=float, default=0.01, help="renderer LOD cell (m); 0 = full mesh")
+    ap.add_argument("--occluder-cell", type=float, default=0.03, help="moving occluders' LOD cell (m); 0 = image LOD")
     args = ap.parse_args(argv)
 
     import bpy  # noqa: F401
@@ -76,7 +78,7 @@ def main(argv=None):
     true[fa[0]] = axis_angle([1, 0, 0], np.radians(30))
 
     t0 = time.perf_counter()
-    r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=args.lod_cell)
+    r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=args.lod_cell, occluder_cell=args.occluder_cell)
     if args.cycles:
         import tempfile
 
@@ -120,24 +122,29 @@ def main(argv=None):
     Q = P[:16]
     fast, ref = r.evaluate(Q), r.evaluate_faithful(Q, mask)
     agree = np.nanmax(np.abs(fast.error - ref.error))
-    same_px = bool(np.array_equal(fast.visible, ref.visible))
+    px = np.max(np.abs(fast.visible - ref.visible) / np.maximum(ref.visible, 1))
 
     p = r._part
     print(f"renderer bench — GPU: {r.renderer_name}")
-    print(f"scene: sample body {len(rig.verts)} verts, {r.n_faces} triangles rendered (lod_cell {args.lod_cell} m), "
+    print(f"scene: sample body {len(rig.verts)} verts, {r.n_faces} triangles rendered (lod_cell {args.lod_cell} m, occluders {args.occluder_cell} m), "
           f"2 views {size[0]}x{size[1]}, {'Cycles' if args.cycles else 'noise'} textures; part upper_arm_l: "
           f"{p['n_moving_faces']} moving / {p['n_static_faces']} static triangles; "
           f"ROIs {[v['roi'] for v in p['views']]}")
     print(f"setup {setup_s:.2f} s, begin_part (static body render) {begin_ms:.1f} ms")
-    print(f"{'path':<36}{'eval/s':>10}{'x faithful':>12}")
-    for name, v in (("thesis-faithful (full frame, CPU E)", faithful), ("single (part only, GPU reduce)", single),
-                    (f"batched ({args.batch} per pass)", batched)):
-        print(f"{name:<36}{v:>10.1f}{v / faithful:>12.1f}")
-    print(f"thesis (GeForce 6600, published)    {THESIS_EVALS_PER_S:>10.1f}{THESIS_EVALS_PER_S / faithful:>12.1f}")
-    print(f"goals on 2-core llvmpipe: batched >= 2000/s ({'met' if batched >= 2000 else 'NOT met'}), "
-          f"single >= 600/s ({'met' if single >= 600 else 'NOT met'})")
-    print(f"fast vs faithful on 16 hypotheses: max |error diff| {agree:.3f} (0..255 units), "
-          f"identical visible pixel counts: {same_px}")
+    print(f"machine load average (1 min) during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"{'path':<36}{'eval/s':>10}{'x faithful':>12}{'CPU ms/eval':>13}")
+    for name, (v, c) in (("thesis-faithful (full frame, CPU E)", faithful),
+                         ("single (part only, GPU reduce)", single),
+                         (f"batched ({args.batch} per pass)", batched)):
+        print(f"{name:<36}{v:>10.1f}{v / faithful[0]:>12.1f}{c:>13.3f}")
+    print(f"thesis (GeForce 6600, published)    {THESIS_EVALS_PER_S:>10.1f}{THESIS_EVALS_PER_S / faithful[0]:>12.1f}")
+    print("(CPU ms/eval: process CPU time of all threads, llvmpipe's included, per evaluation — the cost "
+          "without other load; eval/s is wall clock on this machine as loaded)")
+    print(f"goals on 2-core llvmpipe: batched >= 2000/s ({'met' if batched[0] >= 2000 else 'NOT met'}), "
+          f"single >= 600/s ({'met' if single[0] >= 600 else 'NOT met'})")
+    print(f"fast vs faithful on 16 hypotheses: max |error diff| {agree:.3f} (0..255 units), max relative "
+          f"difference of visible pixel counts {100 * px:.1f} % (coarse moving occluders, tile-position "
+          f"edge pixels)")
     return 0
 
 
