@@ -115,7 +115,8 @@ def significant_crossings(ms: ModelSilhouette, gap_m=None, edge_factor=1.0, vert
 
 
 def match_silhouettes(ms: ModelSilhouette, image_uv, max_angle_deg=45.0, near_px=4.0, min_segment_px=None,
-                      max_dist_px=None, slack_px=1.5, crossing_gap_m=0.02, verts=None) -> CurveMatch:
+                      max_dist_px=None, slack_px=1.5, crossing_gap_m=0.02, verts=None,
+                      image_ok=None) -> CurveMatch:
     """Register a model silhouette with an image silhouette (thesis 6.2, 6.3.2).
 
     Parameters
@@ -131,6 +132,8 @@ def match_silhouettes(ms: ModelSilhouette, image_uv, max_angle_deg=45.0, near_px
         unreliable.
     crossing_gap_m : float a crossing whose two surface points are further apart than this (or on
         different parts) is an occlusion junction; its neighbourhood is unreliable.
+    image_ok : (M,) bool, optional per image point: usable (e.g. ``ImageSilhouette.confident``);
+        model points matched to other image points are unreliable.
     verts : (V, 3) mesh vertices, optional: also treat crossings whose surface points are further
         apart than the longer of their edges as junctions (scale-free; catches fingers).
 
@@ -216,6 +219,8 @@ def match_silhouettes(ms: ModelSilhouette, image_uv, max_angle_deg=45.0, near_px
     # image arc length of each segment (foreshortened segments are short in the image)
     seg_img_len[:] = (anchors[1:] - anchors[:-1]) * img_step
     reliable &= seg_img_len[seg_id] >= min_seg
+    if image_ok is not None:
+        reliable &= np.asarray(image_ok, bool)[match]
     return CurveMatch(image_index=match, image_uv=image_uv, target_uv=target, segment=seg_id, reliable=reliable, angle_deg=ang,
                       distance=dist)
 

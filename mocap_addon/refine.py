@@ -176,6 +176,9 @@ class RefineParams:
     stall_rel: float = 0.01
     max_iterations: int = 800
     rounds: int = 3
+    hull_tol_px: float | None = 3.0
+    """Visual-hull check: a correspondence whose 3D target projects further than this outside the
+    image silhouette of any other view is dropped (catches segmentation leaks); None disables."""
     edge_junctions: bool = True
     """Also treat crossings joining surface points further apart than their edges as junctions."""
     exclude_parts: tuple = ()
@@ -201,16 +204,55 @@ class RefineResult:
     seconds: float = 0.0
 
 
+def _curve_uv(c):
+    return np.asarray(c.uv if hasattr(c, "uv") else c, float)
+
+
 def correspondences(verts, faces, parts, cameras, image_curves, params: RefineParams):
-    """Trace and match every view. Returns a list of ``(ModelSilhouette, CurveMatch)``."""
+    """Trace and match every view. Returns a list of ``(ModelSilhouette, CurveMatch)``.
+
+    ``image_curves``: (M, 2) arrays or :class:`~mocap_addon.segment.ImageSilhouette` (whose
+    ``confident`` flags then restrict the usable image points).
+    """
     topo = topology(faces)
     out = []
     for cam, curve in zip(cameras, image_curves):
         ms = model_silhouette(verts, faces, cam, parts, topo)
-        cm = match_silhouettes(ms, curve, params.max_angle_deg, params.near_px, params.min_segment_px,
-                               params.max_dist_px, verts=verts if params.edge_junctions else None)
+        cm = match_silhouettes(ms, _curve_uv(curve), params.max_angle_deg, params.near_px, params.min_segment_px,
+                               params.max_dist_px, verts=verts if params.edge_junctions else None,
+                               image_ok=getattr(curve, "confident", None))
         out.append((ms, cm))
     return out
+
+
+def hull_regions(cameras, image_curves, tol_px):
+    """Per view (H, W) bool: inside the image silhouette or within ``tol_px`` of it."""
+    import cv2
+
+    from .silhouette import polygon_mask
+
+    out = []
+    for cam, c in zip(cameras, image_curves):
+        inside = polygon_mask(_curve_uv(c), cam.size)
+        d = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 5)
+        out.append(d <= tol_px)
+    return out
+
+
+def inside_hull(points, cameras, regions, skip=None):
+    """(N,) bool: ``points (N, 3)`` project inside every view's region (views in ``skip`` (N,) excepted)."""
+    ok = np.ones(len(points), bool)
+    for k, (cam, reg) in enumerate(zip(cameras, regions)):
+        uv = cam.project(points)
+        px = np.round(uv).astype(np.int64)
+        h, w = reg.shape
+        inimg = (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h) & np.isfinite(uv).all(axis=1)
+        hit = np.ones(len(points), bool)
+        hit[inimg] = reg[px[inimg, 1], px[inimg, 0]]
+        if skip is not None:
+            hit |= skip == k
+        ok &= hit
+    return ok
 
 
 def silhouette_errors(verts, faces, cameras, image_curves):
@@ -219,7 +261,7 @@ def silhouette_errors(verts, faces, cameras, image_curves):
     res = {}
     for cam, curve in zip(cameras, image_curves):
         ms = model_silhouette(verts, faces, cam, None, topo)
-        res[cam.name] = float(curve_distance(ms.uv, curve).mean())
+        res[cam.name] = float(curve_distance(ms.uv, _curve_uv(curve)).mean())
     return res
 
 
@@ -230,7 +272,8 @@ def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None,
     ----------
     rig : Rig the intermediate model (skin + skeleton, world coordinates of the cameras).
     cameras : list[Camera]
-    image_curves : list of (M, 2) float64 image silhouettes (counter-clockwise on screen).
+    image_curves : list of (M, 2) float64 image silhouettes (counter-clockwise on screen), or of
+        :class:`~mocap_addon.segment.ImageSilhouette` (their ``confident`` flags are used).
     fixed_vertices : (L,) int vertices whose displacement is fixed at zero (default: the landmarks).
     """
     params = params or RefineParams()
@@ -246,6 +289,7 @@ def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None,
     heads, tails = rig.bone_heads.copy(), rig.bone_tails.copy()
     history = []
     it_total = 0
+    regions = hull_regions(cameras, image_curves, params.hull_tol_px) if params.hull_tol_px is not None else None
     for rnd in range(params.rounds):
         pairs = correspondences(verts, faces, parts, cameras, image_curves, params)
         rows_v, rows_view, rows_uv, rows_dv = [], [], [], []
@@ -262,6 +306,9 @@ def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None,
         rview = np.concatenate(rows_view)
         ruv = np.concatenate(rows_uv)
         rdv = np.concatenate(rows_dv)
+        if regions is not None and len(rv):
+            keep = inside_hull(verts[rv] + rdv, cameras, regions, skip=rview)
+            rv, rview, ruv, rdv = rv[keep], rview[keep], ruv[keep], rdv[keep]
         if len(rv) == 0:
             break
         uverts, inv = np.unique(rv, return_inverse=True)

@@ -41,12 +41,16 @@ class ImageSilhouette:
     mask : (H, W) uint8 the segmentation it came from (255 = subject).
     source : str ``"mask"``, ``"background"`` or ``"grabcut"``.
     view : str
+    confident : (M,) bool, optional: the sub-pixel step found the edge in the image itself here
+        (automatic segmentation; False where the colours across the outline do not differ, so the
+        outline is only the segmentation's guess). None = all confident (masks).
     """
 
     uv: np.ndarray
     mask: np.ndarray
     source: str = "mask"
     view: str = ""
+    confident: np.ndarray | None = None
 
     @property
     def spacing(self) -> float:
@@ -172,13 +176,14 @@ def outline_from_alpha(alpha, spacing=0.5, sigma=0.8, search=2.5):
     return _refine_chain(chain, lambda pts: _sample(g, pts), spacing, search)
 
 
-def _refine_chain(chain, sample_alpha, spacing, search, prior=None):
+def _refine_chain(chain, sample_alpha, spacing, search, prior=None, with_confidence=False):
     init = resample_closed(_smooth_closed(chain, 1.0), min(spacing, 1.0))
     nrm = curve_normals(init, window=3.0)
     offs = np.arange(-search, search + 1e-9, 0.125)
     pts = init[:, None, :] + offs[None, :, None] * nrm[:, None, :]
     prof = sample_alpha(pts)
     off = _level_crossing(prof, offs)
+    located = ~np.isnan(off)                  # the profile itself located the edge here
     if prior is not None:
         off = np.where(np.isnan(off), prior(init, nrm), off)
     # points without a crossing: interpolate the offset from their neighbours
@@ -189,7 +194,17 @@ def _refine_chain(chain, sample_alpha, spacing, search, prior=None):
         idx = np.arange(len(off))
         off[bad] = np.interp(idx[bad], idx[~bad], off[~bad], period=len(off))
     out = init + off[:, None] * nrm
-    return resample_closed(out, spacing)
+    uv = resample_closed(out, spacing)
+    if not with_confidence:
+        return uv
+    from scipy.spatial import cKDTree
+
+    # a point is confident when the profile located it and its whole neighbourhood (+-1.5 px) did
+    from scipy.ndimage import minimum_filter1d
+
+    step = float(np.median(np.linalg.norm(np.diff(out, axis=0), axis=1))) or 1.0
+    ok = minimum_filter1d(located.astype(np.uint8), size=2 * int(np.ceil(1.5 / step)) + 1, mode="wrap") > 0
+    return uv, ok[cKDTree(out).query(uv)[1]]
 
 
 # ---------------------------------------------------------------------- image-based segmentation
@@ -292,6 +307,7 @@ def image_silhouette(view="", mask=None, image=None, background=None, model_mask
     spacing : float output spacing, pixels.
     camera : Camera, optional; if it has lens distortion the outline is undistorted to ideal pixels.
     """
+    confident = None
     if mask is not None:
         m = np.asarray(mask)
         if m.ndim == 3:
@@ -320,7 +336,7 @@ def image_silhouette(view="", mask=None, image=None, background=None, model_mask
 
         prof = cv2.GaussianBlur(prof, (0, 0), 0.6)
         gm = cv2.GaussianBlur((seg > 0).astype(np.float32), (0, 0), 0.8)
-        uv = _refine_chain(chain, _unmix_sampler(prof), spacing, 2.0,
+        uv, confident = _refine_chain(chain, _unmix_sampler(prof), spacing, 2.0, with_confidence=True,
                            prior=lambda p, n: _level_crossing(
                                _sample(gm, p[:, None, :] + np.arange(-2, 2.01, 0.125)[None, :, None] * n[:, None, :]),
                                np.arange(-2, 2.01, 0.125)))
@@ -328,4 +344,4 @@ def image_silhouette(view="", mask=None, image=None, background=None, model_mask
         from .camera import undistort_pixels
 
         uv = undistort_pixels(uv, camera.K, camera.dist)
-    return ImageSilhouette(uv=uv, mask=seg, source=source, view=view)
+    return ImageSilhouette(uv=uv, mask=seg, source=source, view=view, confident=confident)
