@@ -53,7 +53,7 @@ def main(argv=None):
     ap.add_argument("--population", type=int, default=256, help="hypotheses cycled through")
     ap.add_argument("--cycles", action="store_true", help="Cycles-rendered textures and frames")
     ap.add_argument("--lod-cell", type=float, default=0.01, help="renderer LOD cell (m); 0 = full mesh")
-    ap.add_argument("--occluder-cell", type=float, default=0.015, help="moving occluders' LOD cell (m); 0 = image LOD")
+    ap.add_argument("--occluder-cell", type=float, default=0.0, help="moving occluders' LOD cell (m); 0 = image LOD")
     args = ap.parse_args(argv)
 
     import bpy  # noqa: F401

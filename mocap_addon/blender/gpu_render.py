@@ -113,11 +113,12 @@ class GPUPartRenderer:
         ``rig.faces`` unchanged. 0.01 leaves arms and torso almost intact and thins the sub-pixel
         finger triangles that dominate the arm's cost (3,190 -> 739 hand triangles on the sample rig).
     occluder_cell : float
-        Coarser cell for the moving triangles that occlude but are not scored during a part search (the
-        forearm and hand while the upper arm is searched). On the bench population (upper arm, 2 views
-        640x480): 0.015 -> 1,304 moving triangles, visible-pixel counts within 2.6 % of the full-detail
-        path; 0.03 -> 834 triangles, ~30 % cheaper, up to ~10 % off where the hand covers the arm;
-        0 (or <= ``lod_cell``) renders them at image detail (1,746 triangles, exact).
+        Optional coarser cell for the moving triangles that occlude but are not scored during a part
+        search (the forearm and hand while the upper arm is searched). Default 0: they are rendered at
+        image detail and the moving occlusion is exact (1,746 moving triangles for the sample rig's
+        upper-arm search). 0.03 -> 834 triangles, ~40 % less CPU per evaluation on llvmpipe, but up to
+        ~10 % of the scored pixels differ where the coarse hand covers the arm (0.015: 2.6 %, no
+        measurable saving). See ``bench/renderer.py --occluder-cell``.
     mipmaps : bool
         Trilinear filtering with mipmaps (thesis 7.4) through a hidden Blender image; otherwise
         hardware bilinear. Off by default: the textures come from the same cameras at about the same
@@ -130,7 +131,7 @@ class GPUPartRenderer:
     """
 
     def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
-                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.015, cull_back=True, mipmaps=False):
+                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.0, cull_back=True, mipmaps=False):
         import gpu
 
         self.renderer_name = init_gpu()
