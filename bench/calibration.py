@@ -163,12 +163,17 @@ def _ratio(a, b):
 def timed(fn, repeats):
     """(result, best wall time of ``repeats`` runs) — the minimum, since this 2-core machine is shared
     (other processes only ever add time)."""
-    ts, out = [], None
+    ts, cs, out = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    LAST_CPU[0] = float(np.min(cs))
     return out, float(np.min(ts))
+
+
+LAST_CPU = [0.0]   # process CPU time of the last timed() call (best of its repeats)
 
 
 # ---------------------------------------------------------------------------- main
@@ -205,13 +210,18 @@ def main(argv=None):
             kw = dict(subject_height_m=h, model_height_m=g.height())
             reps = a.repeats if s == seeds[0] and sig == 2 else 1
             r, tr = timed(lambda: calibrate(vs, model_pts, **kw), reps)
+            cr = LAST_CPU[0]
             rb, tb = timed(lambda: calibrate(vs, model_pts, bundle=True, **kw), reps)
+            cb = LAST_CPU[0]
             rt, tt = timed(lambda: calibrate(vs, model_pts, polish=False, weights=None, **kw), reps)
+            ct = LAST_CPU[0]
             gh = landmark_height(model_pts) * h / g.height()
             (cc, cp, ce, _), tc = timed(lambda: opencv_loop(vs, model_pts, gh), reps)
+            ccv = LAST_CPU[0]
             if reps > 1:
                 times["ours"].append(tr), times["ours+BA"].append(tb), times["thesis"].append(tt)
                 times["opencv"].append(tc)
+                cpu = {"ours": cr, "ours+BA": cb, "thesis": ct, "opencv": ccv}
                 hist_ours, hist_thesis = r.history, rt.history
             fc, fp, _ = floor(T, obs, list(r.points))
             for key, cams, pts in (("ours", r.cameras, r.points), ("ours+BA", rb.cameras, rb.points),
@@ -281,15 +291,44 @@ def main(argv=None):
                   + f"  | stop #{len(rec)} ({'rule' if r.converged else 'cap'}), best #{r.best_iter}, landmark "
                     f"drift after its minimum {drift:.3f} cm")
 
+    print("\nThe three setups (thesis 4.5.1), sigma = 2 px, first placement (errors vs truth after similarity):")
+    from mocap_addon.camera import rodrigues
+
+    obs = noisy(T, 2.0, 100 * seeds[0] + 2)
+    rng = np.random.default_rng(9)
+    rough = {}
+    for k, c in T.cameras.items():
+        Rr = rodrigues(rng.normal(0, np.radians(1.5), 3)) @ c.R
+        rough[k] = c.copy(R=Rr, t=-Rr @ (c.center + rng.normal(0, 0.15, 3)))
+    for lab, extra in (("setup 1 (true cameras fixed)", dict(camera=None, fixed=True)),
+                       ("setup 2 (rough initial poses)", dict(camera=rough, fixed=False)),
+                       ("setup 3 (nothing given)", None)):
+        if extra is None:
+            vs = views_of(T, obs)
+        else:
+            src = T.cameras if extra["camera"] is None else extra["camera"]
+            vs = views_of(T, obs, camera=None, fixed=False)
+            for v in vs:
+                v.camera, v.fixed = src[v.name], extra["fixed"]
+        r, tt_ = timed(lambda: calibrate(vs, model_pts, subject_height_m=T.subject.height(),
+                                         model_height_m=g.height()), 3)
+        m = metrics(r.cameras, r.points, T)
+        print(f"  {lab:30s}: {len(r.history):3d} iterations, reprojection {r.mean_error:.3f} px, landmark "
+              f"{m['lm']:.2f} cm, camera rotation {m['rot']:.2f} deg, position {m['pos']:.3f} m, {tt_ * 1000:.1f} ms")
+
     to, tb, tt, tc = (np.mean(times[k]) * 1000 for k in ("ours", "ours+BA", "thesis", "opencv"))
-    print(f"\nWall time (sigma=2, 6 views, known focal, best of {a.repeats} on the shared 2-core machine):")
-    print(f"  ours (no BA) {to:6.1f} ms  (budget 50 ms: {'PASS' if to <= 50 else 'FAIL'});  opencv loop {tc:6.1f} ms;"
-          f"  ratio ours/opencv {to / tc:.2f}")
-    print(f"  ours + BA    {tb:6.1f} ms  (budget 300 ms: {'PASS' if tb <= 300 else 'FAIL'});  thesis loop {tt:6.1f} ms")
+    co, cb_, ct_, cc_ = (cpu[k] * 1000 for k in ("ours", "ours+BA", "thesis", "opencv"))
+    la = os.getloadavg()[0]
+    print(f"\nWall time (sigma=2, 6 views, known focal, best of {a.repeats} on the shared 2-core machine, load "
+          f"average {la:.1f}; process CPU time in brackets):")
+    print(f"  ours (no BA) {to:6.1f} ms [{co:6.1f}]  (budget 50 ms: {'PASS' if to <= 50 else 'FAIL'});  opencv loop "
+          f"{tc:6.1f} ms [{cc_:6.1f}];  ratio ours/opencv {to / tc:.2f}")
+    print(f"  ours + BA    {tb:6.1f} ms [{cb_:6.1f}]  (budget 300 ms: {'PASS' if tb <= 300 else 'FAIL'});  thesis loop "
+          f"{tt:6.1f} ms [{ct_:6.1f}]")
 
     # ------------------------------------------------------------------ unknown focal
     print("\nUnknown focal lengths, 6 wide-angle views (60-75 deg horizontal FOV), sigma = 1 px:")
-    ferr, ferr_p, ferr_f, tfs = [], [], [], []
+    ferr, ferr_p, ferr_f, tfs, cfs = [], [], [], [], []
     for s in seeds:
         T0 = truths[s]
         cams = wide_cameras(np.mean(list(T0.points.values()), 0), fov_deg=(60, 65, 70, 75, 62, 68), fill=0.8,
@@ -298,6 +337,7 @@ def main(argv=None):
         vs = views_of(T, T.observations, focal=False)
         r, tf = timed(lambda: calibrate(vs, model_pts), a.repeats if s == seeds[0] else 1)
         tfs.append(tf)
+        cfs.append(LAST_CPU[0])
         ferr.append([r.cameras[k].focal / T.cameras[k].focal - 1 for k in T.cameras])
         vp = [View(k, T.observations[k], T.cameras[k].size, focal_mm=T.cameras[k].focal / 720 * 36 * 1.02,
                    sensor_width_mm=36.0) for k in T.observations]
@@ -309,8 +349,8 @@ def main(argv=None):
         e = np.abs(np.array(e)) * 100
         print(f"  {lab:26s}: mean |focal error| {e.mean():.2f} %, worst view {e.max():.2f} %  (bar <= 3 %: "
               f"{'PASS' if e.mean() <= 3 else 'FAIL'} on the mean)")
-    print(f"  wall time with focal search {np.mean(tfs) * 1000:.1f} ms (budget 300 ms: "
-          f"{'PASS' if np.mean(tfs) <= 0.3 else 'FAIL'})")
+    print(f"  wall time with focal search {np.mean(tfs) * 1000:.1f} ms [CPU {np.mean(cfs) * 1000:.1f} ms] (budget "
+          f"300 ms: {'PASS' if np.mean(tfs) <= 0.3 else 'FAIL'}; load average {os.getloadavg()[0]:.1f})")
     T = truths[seeds[0]]
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always", MocapWarning)
@@ -324,8 +364,10 @@ def main(argv=None):
     G = g.landmark_positions()
     P = np.array([T.points[n] for n in g.landmarks])
     _, trbf = timed(lambda: warp_rig(g, G, P), 10)
+    crbf = LAST_CPU[0]
     (_, info), tst = timed(lambda: build_intermediate(g, T.points, stance=True), 3)
-    print(f"\nRBF warp of the {len(g.verts)}-vertex mesh + {g.n_bones} bones: {trbf * 1000:.1f} ms (budget 50 ms: "
+    print(f"\nRBF warp of the {len(g.verts)}-vertex mesh + {g.n_bones} bones: {trbf * 1000:.1f} ms [CPU "
+          f"{crbf * 1000:.1f}] (budget 50 ms: "
           f"{'PASS' if trbf <= 0.05 else 'FAIL'}); with stance fit {tst * 1000:.0f} ms "
           f"(stance {info['time_s']['stance'] * 1000:.0f} ms)")
     limb = [g.bone_index(b) for role in ("upper_arm", "forearm", "thigh", "shin") for sd in "lr"
