@@ -25,6 +25,29 @@ def rest_matrices(rig) -> np.ndarray:
     return M
 
 
+def _rest_cache(rig):
+    """(rest (B,4,4), offsets (B,4,4)) cached on the rig: offsets = Rest_parent^-1 @ Rest_b (roots: Rest_b).
+
+    The cache is keyed by the identity of the rest arrays, so a rig whose geometry is replaced
+    (``Rig.copy``) gets fresh matrices. Do not edit ``bone_heads``/``bone_rest`` in place; copy the rig.
+    """
+    key = (id(rig.bone_rest), id(rig.bone_heads))
+    c = getattr(rig, "_fk_cache", None)
+    if c is not None and c[0] == key:
+        return c[1], c[2]
+    rest = rest_matrices(rig)
+    inv = np.linalg.inv(rest)
+    off = rest.copy()
+    par = np.asarray(rig.bone_parents)
+    has = par >= 0
+    off[has] = inv[par[has]] @ rest[has]
+    try:
+        rig._fk_cache = (key, rest, off)
+    except AttributeError:
+        pass
+    return rest, off
+
+
 def identity_pose(rig) -> np.ndarray:
     """(B, 3, 3) identity local rotations."""
     return np.repeat(np.eye(3)[None], rig.n_bones, axis=0)
@@ -43,25 +66,39 @@ def forward_kinematics(rig, pose, root_offset=None) -> np.ndarray:
     -------
     G : (B, 4, 4) posed bone matrices in world coordinates.
     """
-    rest = rest_matrices(rig)
+    rest, off = _rest_cache(rig)
+    L = np.zeros_like(rest)
+    L[:, :3, :3] = pose
+    L[:, 3, 3] = 1.0
+    local = off @ L  # (B,4,4): parent-relative posed transforms
     G = np.empty_like(rest)
-    inv_rest = np.linalg.inv(rest)
+    parents = rig.bone_parents
     for b in range(rig.n_bones):  # B ~ 40: the loop is over bones, not vertices
-        L = np.eye(4)
-        L[:3, :3] = pose[b]
-        p = rig.bone_parents[b]
+        p = parents[b]
         if p < 0:
-            base = rest[b] if root_offset is None else root_offset @ rest[b]
+            G[b] = local[b] if root_offset is None else root_offset @ local[b]
         else:
-            base = G[p] @ inv_rest[p] @ rest[b]
-        G[b] = base @ L
+            G[b] = G[p] @ local[b]
     return G
 
 
 def skinning_matrices(rig, pose, root_offset=None) -> np.ndarray:
     """(B, 4, 4) matrices taking rest-pose points to posed points for each bone."""
     G = forward_kinematics(rig, pose, root_offset)
-    return G @ np.linalg.inv(rest_matrices(rig))
+    rest, _ = _rest_cache(rig)
+    return G @ _inv_rest(rig, rest)
+
+
+def _inv_rest(rig, rest):
+    c = getattr(rig, "_inv_rest_cache", None)
+    if c is not None and c[0] is rest:
+        return c[1]
+    inv = np.linalg.inv(rest)
+    try:
+        rig._inv_rest_cache = (rest, inv)
+    except AttributeError:
+        pass
+    return inv
 
 
 def skin(rig, pose, verts=None, rigid=False, root_offset=None) -> np.ndarray:
