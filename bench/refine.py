@@ -147,10 +147,12 @@ def report_accuracy(g, true, inter, final, cams, masks, truth, bar=0.5):
     J_i = np.vstack([inter.bone_heads, inter.bone_tails])
     J_f = np.vstack([final.bone_heads, final.bone_tails])
     J_t = np.vstack([true.bone_heads, true.bone_tails])
-    in_i = int((MC.winding_number(J_i, inter.verts, g.faces) > 0.5).sum())
-    in_f = int((MC.winding_number(J_f, final.verts, g.faces) > 0.5).sum())
+    on = MC.point_surface_distance(J_i, inter.verts, g.faces) <= 1e-3     # joints lying on the skin
+    in_i = (MC.winding_number(J_i, inter.verts, g.faces) > 0.5) & ~on
+    in_f = (MC.winding_number(J_f, final.verts, g.faces) > 0.5) & ~on
     print(f"self-intersecting triangle pairs: intermediate {si_i}, final {si_f} (truth itself: {si_t})")
-    print(f"bone heads/tails inside the skin: intermediate {in_i}/{len(J_i)}, final {in_f}/{len(J_f)}; "
+    print(f"bone heads/tails inside the skin (of {len(J_i) - on.sum()} not lying on it): intermediate "
+          f"{in_i.sum()}, final {in_f.sum()}, of those still inside {(in_f & in_i).sum()}; "
           f"median joint error {1e3 * np.median(np.linalg.norm(J_i - J_t, axis=1)):.1f} -> "
           f"{1e3 * np.median(np.linalg.norm(J_f - J_t, axis=1)):.1f} mm")
 

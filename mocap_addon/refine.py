@@ -176,6 +176,9 @@ class RefineParams:
     stall_rel: float = 0.01
     max_iterations: int = 800
     rounds: int = 3
+    limb_prior: bool = True
+    """Before the greedy refinement, complete the limbs' girth radially from their silhouette
+    vectors (:func:`limb_radial_prior`; beyond the thesis)."""
     hull_tol_px: float | None = 3.0
     """Visual-hull check: a correspondence whose 3D target projects further than this outside the
     image silhouette of any other view is dropped (catches segmentation leaks); None disables."""
@@ -265,6 +268,122 @@ def silhouette_errors(verts, faces, cameras, image_curves):
     return res
 
 
+def _rows(verts, faces, parts, cameras, image_curves, params, fixed, excluded, regions):
+    """Reliable correspondences of all views as rows: vertex, view, target pixel, 3D vector."""
+    pairs = correspondences(verts, faces, parts, cameras, image_curves, params)
+    rows_v, rows_view, rows_uv, rows_dv = [], [], [], []
+    for k, (cam, (ms, cm)) in enumerate(zip(cameras, pairs)):
+        ok = cm.reliable & (ms.vertex >= 0)
+        ok &= ~np.isin(ms.vertex, fixed)
+        ok &= ~np.isin(ms.part, excluded)
+        idx = np.flatnonzero(ok)
+        rows_v.append(ms.vertex[idx])
+        rows_view.append(np.full(len(idx), k))
+        rows_uv.append(cm.target_uv[idx])
+        rows_dv.append(deformation_vectors(cam, ms.X[idx], cm.target_uv[idx]))
+    rv = np.concatenate(rows_v)
+    rview = np.concatenate(rows_view)
+    ruv = np.concatenate(rows_uv)
+    rdv = np.concatenate(rows_dv)
+    if regions is not None and len(rv):
+        keep = inside_hull(verts[rv] + rdv, cameras, regions, skip=rview)
+        rv, rview, ruv, rdv = rv[keep], rview[keep], ruv[keep], rdv[keep]
+    return rv, rview, ruv, rdv
+
+
+LIMB_PARTS = ("upper_arm_l", "upper_arm_r", "forearm_l", "forearm_r", "thigh_l", "thigh_r", "shin_l", "shin_r")
+
+
+def limb_radial_prior(rig, verts, rows_vertex, rows_dv, bins=4, min_rows=12):
+    """Radial (girth) completion of the limbs from their silhouette correspondences (beyond the thesis).
+
+    A limb's front and back are often never on the outer silhouette (in side views the arm lies over
+    the torso), so a pure interpolation of the silhouette vectors leaves them where the generic
+    model had them. Limbs are close to cylinders: for each limb part, the radial components of its
+    silhouette deformation vectors, divided by their distance from the part's bone axis, give a
+    relative girth change, fitted (median per axial bin, linear in between) along the axis; every
+    vertex then moves radially by that change, blended by its skin weights to the part's bones and
+    tapered to zero where the torso's bones carry half of the weight. Joints are on the axes and do
+    not move.
+
+    Returns
+    -------
+    (V, 3) float64 displacement (zeros where no limb has enough correspondences).
+    """
+    from .rig import PARTS
+
+    P = np.zeros_like(verts)
+    W = rig.weights
+    parts_v = rig.vertex_parts()
+    core = [i for i, b in enumerate(rig.bone_names) if rig.bone_parts.get(b, "torso") in ("torso", "neck", "head")]
+    taper = np.clip(1.0 - 2.0 * W[:, core].sum(axis=1), 0.0, 1.0)   # nothing where the torso dominates
+    for part in LIMB_PARTS:
+        bones = [i for i, b in enumerate(rig.bone_names) if rig.bone_parts.get(b) == part]
+        if not bones:
+            continue
+        inset = set(bones)
+        first = [b for b in bones if rig.bone_parents[b] not in inset]
+        last = [b for b in bones if not any(rig.bone_parents[c] == b for c in bones)]
+        a0, a1 = rig.bone_heads[first[0]], rig.bone_tails[last[0]]
+        L = float(np.linalg.norm(a1 - a0))
+        if L < 1e-6:
+            continue
+        u = (a1 - a0) / L
+        sel = parts_v[rows_vertex] == PARTS.index(part)
+        if sel.sum() < min_rows:
+            continue
+        X = verts[rows_vertex[sel]] - a0
+        sx = X @ u
+        r = X - np.outer(sx, u)
+        rho = np.linalg.norm(r, axis=1)
+        ok = rho > 1e-3
+        k = np.einsum("ij,ij->i", rows_dv[sel][ok], r[ok]) / rho[ok] ** 2
+        s_ = np.clip(sx[ok] / L, 0, 1)
+        edges = np.linspace(0, 1, bins + 1)
+        centre, val = [], []
+        for b0, b1 in zip(edges[:-1], edges[1:]):
+            m = (s_ >= b0) & (s_ <= b1)
+            if m.sum() >= 4:
+                centre.append(0.5 * (b0 + b1))
+                val.append(float(np.median(k[m])))
+        if not val:
+            continue
+        w = W[:, bones].sum(axis=1) * taper
+        vi = np.flatnonzero(w > 1e-4)
+        Y = verts[vi] - a0
+        sy = Y @ u
+        ry = Y - np.outer(sy, u)
+        kv = np.interp(np.clip(sy / L, 0, 1), centre, val)
+        P[vi] += (w[vi] * kv)[:, None] * ry
+    return P
+
+
+def pin_to_zero(P, verts, fixed, radius=0.06):
+    """``P (V, 3)`` minus a compactly supported correction (Wendland C2, ``radius`` metres) that
+    makes it zero at the ``fixed`` vertices, so a prior never moves the landmarks."""
+    if len(fixed) == 0:
+        return P
+    C = verts[fixed]
+
+    def phi(r):
+        q = np.clip(r / radius, 0.0, 1.0)
+        return (1 - q) ** 4 * (4 * q + 1)
+
+    A = phi(np.linalg.norm(C[:, None] - C[None], axis=2))
+    coef = np.linalg.solve(A + 1e-9 * np.eye(len(C)), P[fixed])
+    from scipy.spatial import cKDTree
+
+    out = P.copy()
+    tree = cKDTree(C)
+    near = tree.query_ball_point(verts, radius)
+    idx = np.repeat(np.arange(len(verts)), [len(n) for n in near])
+    if len(idx):
+        j = np.concatenate([np.asarray(n, np.int64) for n in near])
+        wgt = phi(np.linalg.norm(verts[idx] - C[j], axis=1))
+        np.add.at(out, idx, -wgt[:, None] * coef[j])
+    return out
+
+
 def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None, fixed_vertices=None):
     """Generator form of :func:`refine`: yields progress dicts, returns a :class:`RefineResult`.
 
@@ -291,31 +410,21 @@ def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None,
     it_total = 0
     regions = hull_regions(cameras, image_curves, params.hull_tol_px) if params.hull_tol_px is not None else None
     for rnd in range(params.rounds):
-        pairs = correspondences(verts, faces, parts, cameras, image_curves, params)
-        rows_v, rows_view, rows_uv, rows_dv = [], [], [], []
-        for k, (cam, (ms, cm)) in enumerate(zip(cameras, pairs)):
-            ok = cm.reliable & (ms.vertex >= 0)
-            ok &= ~np.isin(ms.vertex, fixed)
-            ok &= ~np.isin(ms.part, excluded)
-            idx = np.flatnonzero(ok)
-            rows_v.append(ms.vertex[idx])
-            rows_view.append(np.full(len(idx), k))
-            rows_uv.append(cm.target_uv[idx])
-            rows_dv.append(deformation_vectors(cam, ms.X[idx], cm.target_uv[idx]))
-        rv = np.concatenate(rows_v)
-        rview = np.concatenate(rows_view)
-        ruv = np.concatenate(rows_uv)
-        rdv = np.concatenate(rows_dv)
-        if regions is not None and len(rv):
-            keep = inside_hull(verts[rv] + rdv, cameras, regions, skip=rview)
-            rv, rview, ruv, rdv = rv[keep], rview[keep], ruv[keep], rdv[keep]
+        fixed_values = np.zeros((len(fixed), 3))
+        rv, rview, ruv, rdv = _rows(verts, faces, parts, cameras, image_curves, params, fixed, excluded, regions)
+        if rnd == 0 and params.limb_prior:
+            P = limb_radial_prior(rig, verts, rv, rdv)
+            if np.any(P):
+                verts = verts + pin_to_zero(P, verts, fixed)   # the landmarks stay where chapter 4 put them
+                rv, rview, ruv, rdv = _rows(verts, faces, parts, cameras, image_curves, params, fixed, excluded,
+                                            regions)
         if len(rv) == 0:
             break
         uverts, inv = np.unique(rv, return_inverse=True)
         avg = np.zeros((len(uverts), 3))
         np.add.at(avg, inv, rdv)
         avg /= np.bincount(inv, minlength=len(uverts))[:, None]   # frontier vertices: mean vector
-        rbf = IncrementalRBF(verts[fixed], np.zeros((len(fixed), 3)), eval_points=verts[uverts],
+        rbf = IncrementalRBF(verts[fixed], fixed_values, eval_points=verts[uverts],
                              capacity=min(params.max_iterations + len(fixed) + 8, 1024))
         used = np.zeros(len(uverts), bool)
         Wm = verts[uverts]

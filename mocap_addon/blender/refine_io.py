@@ -209,7 +209,7 @@ def refine_in_scene(scene=None, source=None, rounds=None, output_dir=None, param
     params = params or RF.RefineParams()
     params.rounds = int(rounds or st.refine_iterations or params.rounds)
     cams = [c for _, c in views]
-    curves = [s.uv for s in sils]
+    curves = sils                     # ImageSilhouette: its confident flags are used by the matching
     before = RF.silhouette_errors(rig.verts, rig.faces, cams, curves)
     gen = RF.refine_steps(rig, cams, curves, params)
     while True:

@@ -71,12 +71,11 @@ def test_limb_surface_error_falls(scene):
     di = MC.point_surface_distance(inter.verts, true.verts, true.faces)
     df = MC.point_surface_distance(res.rig.verts, true.verts, true.faces)
     p95 = {k: (np.percentile(di[ix], 95), np.percentile(df[ix], 95)) for k, ix in RS.group_vertices(g).items()}
-    for limb in ("arm_l", "leg_l", "leg_r"):
+    print({k: (round(1e3 * a, 1), round(1e3 * b, 1)) for k, (a, b) in p95.items()})
+    for limb in ("arm_l", "arm_r", "leg_l", "leg_r"):
         a, b = p95[limb]
         assert b <= 0.6 * a, (limb, a, b)
-    # arm_r: the -20 % arm's front and back never reach the outer silhouette in these views
-    assert p95["arm_r"][1] < p95["arm_r"][0]
-    assert p95["torso"][1] < p95["torso"][0]
+    assert p95["torso"][1] < 0.8 * p95["torso"][0]
     assert p95["head"][1] < p95["head"][0] + 1e-3
 
 
@@ -86,13 +85,28 @@ def test_no_new_self_intersections_and_joints_inside(scene):
                                                                                                 inter.faces))
     J_i = np.vstack([inter.bone_heads, inter.bone_tails])
     J_f = np.vstack([res.rig.bone_heads, res.rig.bone_tails])
-    inside_i = MC.winding_number(J_i, inter.verts, inter.faces) > 0.5
+    # joints that are inside the intermediate skin (not on it: the sample rig's root head coincides
+    # with a skin vertex) stay inside
+    inside_i = (MC.winding_number(J_i, inter.verts, inter.faces) > 0.5) & (
+        MC.point_surface_distance(J_i, inter.verts, inter.faces) > 1e-3)
     inside_f = MC.winding_number(J_f, res.rig.verts, res.rig.faces) > 0.5
-    assert np.all(inside_f[inside_i])
+    assert inside_i.sum() >= 65 and np.all(inside_f[inside_i])
     # the skeleton follows the same field (6.3.3): girth changes leave the bone axes in place
     J_t = np.vstack([true.bone_heads, true.bone_tails])
     assert np.median(np.linalg.norm(J_f - J_t, axis=1)) < 0.005
     assert not np.allclose(J_f, J_i)
+
+
+def test_limb_prior_completes_unseen_girth(scene):
+    """The -20 % arm's front and back never reach the outer silhouette; the radial prior fills them."""
+    g, true, inter, cams, masks, curves, truth, res = scene
+    plain = RF.refine(inter, cams, curves, RF.RefineParams(limb_prior=False))
+    ix = RS.group_vertices(g)["arm_r"]
+    d_plain = MC.point_surface_distance(plain.rig.verts[ix], true.verts, true.faces)
+    d_prior = MC.point_surface_distance(res.rig.verts[ix], true.verts, true.faces)
+    assert np.percentile(d_prior, 95) < 0.85 * np.percentile(d_plain, 95)
+    lm = list(g.landmarks.values())
+    assert np.abs(res.rig.verts[lm] - inter.verts[lm]).max() < 1e-6      # landmarks are not moved
 
 
 def test_greedy_selection_and_stopping_rule(scene):
@@ -102,7 +116,7 @@ def test_greedy_selection_and_stopping_rule(scene):
     assert h0[0]["centres"] == 0 and h0[-1]["centres"] == len(h0) - 1   # one centre per iteration
     assert len(h0) - 1 < RF.RefineParams().max_iterations                  # stopped by the rule
     # a tolerance above the initial error stops at once, leaving the model unchanged
-    r2 = RF.refine(inter, cams, curves, RF.RefineParams(tol_px=50.0, rounds=1))
+    r2 = RF.refine(inter, cams, curves, RF.RefineParams(tol_px=50.0, rounds=1, limb_prior=False))
     assert len(r2.history) == 1 and np.allclose(r2.rig.verts, inter.verts)
 
 
