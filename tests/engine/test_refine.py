@@ -133,3 +133,20 @@ def test_automatic_segmentation_refinement():
     res = RF.refine(inter, cams, curves)
     err = RF.silhouette_errors(res.rig.verts, res.rig.faces, cams, truth)
     assert np.mean(list(err.values())) <= 1.0 and max(err.values()) <= 1.0, err
+
+
+def test_visual_hull_check(scene):
+    """Targets on the true surface pass the hull check; targets pushed out of it (a segmentation
+    leak in one view would put them there) are caught by the other views."""
+    g, true, inter, cams, masks, curves, truth, res = scene
+    regions = RF.hull_regions(cams, curves, 3.0)
+    rng = np.random.default_rng(4)
+    idx = rng.choice(len(true.verts), 400, replace=False)
+    X = true.verts[idx]
+    assert RF.inside_hull(X, cams, regions).mean() > 0.99
+    nrm = RS.vertex_normals(true.verts, true.faces)[idx]
+    out = RF.inside_hull(X + 0.05 * nrm, cams, regions)
+    assert out.mean() < 0.2
+    # the view that produced a correspondence is not asked (its own outline is the target)
+    only0 = RF.inside_hull(X + 0.05 * nrm, cams[:1], regions[:1], skip=np.zeros(len(X), int))
+    assert only0.all()
