@@ -243,10 +243,16 @@ def initial_pose(inputs: TrackInputs, images=None):
     return res.pose, res
 
 
+OCCLUSION_PENALTY = 10.0
+"""Occlusion penalty used for tracking (intensity units for a fully hidden part).  Lower than the
+renderer's default 40: on the bench footage a forearm that truly folds behind the body scored worse
+at its true pose than at a visible wrong pose with 40 (bench/tracker.py, --penalty)."""
+
+
 def make_renderer(inputs: TrackInputs):
     """The GPU renderer (``gpu_render.GPUPartRenderer``) for the subject and the tracking cameras."""
     from .gpu_render import GPUPartRenderer
-    return GPUPartRenderer(inputs.rig, inputs.cameras, rigid=True)
+    return GPUPartRenderer(inputs.rig, inputs.cameras, rigid=True, occlusion_penalty=OCCLUSION_PENALTY)
 
 
 def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=10, keyer=None):

@@ -1,0 +1,271 @@
+"""Tracker bench (issue 8): accuracy and speed of simplex annealing, Nelder-Mead and CMA-ES.
+
+Pipeline, all in one run::
+
+    Cycles footage (bench/tracker_footage.py: textured subject, clutter, moving props, 2 of the
+    thesis's 6 cameras)  ->  cameras from the calibration step (C's ``calibrate`` on noisy, visible-only
+    landmark clicks on the 6 stills, registered to the model like build-model does; never the true
+    cameras)  ->  pre-positioning on noisy first-frame clicks (never the true pose)  ->  tracking with
+    the GPU renderer (``gpu_render.GPUPartRenderer``)  ->  errors against the true anatomical angles.
+
+Errors (ARCHITECTURE.md section 5): elbow flexion; shoulder swing = angle between the true and the
+tracked upper-arm direction; forearm twist on frames with elbow flexion >= 30 deg; divergence = a run
+of more than 3 consecutive frames with any of those errors above 15 deg.
+
+    .venv/bin/python bench/tracker.py                    # 120 frames 640x480, all methods, 2 + 1 views
+    .venv/bin/python bench/tracker.py --frames 24 --methods nm --evals 40
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path[:0] = [ROOT, os.path.join(ROOT, "bench")]
+
+BARS = {"elbow": 2.0, "swing": 3.0, "twist": 6.0}
+
+
+def calibrated_cameras(rig, stills, video_names, sigma=1.0, seed=0, log=print):
+    """Cameras from C's calibration on clicks of the stills, registered to the model frame.
+
+    Returns (list of video Cameras in the model frame, dict of calibration figures).
+    """
+    from mocap_addon.calib_truth import visible
+    from mocap_addon.calibrate import View, calibrate, similarity_fit
+    from mocap_addon.motions import still_pose
+    from mocap_addon.prepose import landmark_positions
+    from mocap_addon.skeleton import skin
+
+    rng = np.random.default_rng(seed)
+    pose = still_pose(rig)
+    names = list(rig.landmarks)
+    X = landmark_positions(rig, pose, names)
+    verts = skin(rig, pose)
+    vid = np.array([rig.landmarks[n] for n in names])
+    views = []
+    for c in stills:
+        vis = visible(verts, rig.faces, c.center, X, skip_vertices=vid)
+        uv = c.project(X) + rng.normal(0, sigma, (len(names), 2))
+        lm = {n: uv[i] for i, n in enumerate(names) if vis[i] and c.in_image(uv[i:i + 1])[0]}
+        views.append(View(name=c.name, landmarks=lm, size=c.size, focal_px=float(c.K[0, 0])))
+    model = dict(zip(names, rig.landmark_positions(names)))
+    res = calibrate(views, model, subject_height_m=rig.height())
+    # register the model to the reconstruction (what build-model's warp does): similarity from the
+    # reconstructed landmarks to the model's landmarks in its still pose
+    common = [n for n in names if n in res.points]
+    s, Rs, T = similarity_fit(np.array([res.points[n] for n in common]), X[[names.index(n) for n in common]])
+    out = []
+    by = {c.name: c for c in stills}
+    rot_err, pos_err = [], []
+    for n in video_names:
+        c = res.cameras[n]
+        R = c.R @ Rs.T
+        t = s * c.t - R @ T
+        cam = c.copy(R=R, t=t, name=n)
+        out.append(cam)
+        tc = by[n]
+        rot_err.append(np.degrees(np.arccos(np.clip((np.trace(tc.R.T @ cam.R) - 1) / 2, -1, 1))))
+        pos_err.append(np.linalg.norm(tc.center - cam.center))
+    info = {"mean_reprojection_px": res.mean_error, "video_cam_rot_err_deg": rot_err,
+            "video_cam_pos_err_m": pos_err, "focal_err_pct": [100 * (c.K[0, 0] / by[c.name].K[0, 0] - 1) for c in out]}
+    log(f"calibration: mean reprojection {res.mean_error:.2f} px; video cameras: rotation error "
+        f"{', '.join(f'{e:.2f}' for e in rot_err)} deg, position error {', '.join(f'{1000 * e:.0f}' for e in pos_err)} mm")
+    return out, info
+
+
+def first_frame_clicks(rig, cams, pose, sigma=1.0, seed=1):
+    """Noisy, visible-only first-frame clicks of the arm and torso landmarks (video pixels)."""
+    from mocap_addon.calib_truth import visible
+    from mocap_addon.prepose import ARM_LANDMARKS, TORSO_LANDMARKS, landmark_positions
+    from mocap_addon.skeleton import skin
+
+    rng = np.random.default_rng(seed)
+    names = [f"{b}_{s}" for s in "lr" for b in ARM_LANDMARKS] + list(TORSO_LANDMARKS)
+    X = landmark_positions(rig, pose, names)
+    verts = skin(rig, pose)
+    vid = np.array([rig.landmarks[n] for n in names])
+    out = {}
+    for c in cams:
+        vis = visible(verts, rig.faces, c.center, X, skip_vertices=vid)
+        uv = c.project(X) + rng.normal(0, sigma, (len(names), 2))
+        out[c.name] = {n: tuple(uv[i]) for i, n in enumerate(names) if vis[i]}
+    return out
+
+
+def arm_vectors(rig, pose, side):
+    """(upper-arm direction, elbow flexion deg, forearm twist deg) from S's angle definitions."""
+    from mocap_addon.angles import arm_angles
+    from mocap_addon.skeleton import posed_joints
+
+    a = arm_angles(rig, pose, side)
+    h, _ = posed_joints(rig, pose)
+    up = rig.role_bones(f"upper_arm_{side}")
+    fo = rig.role_bones(f"forearm_{side}")
+    u = h[fo[0]] - h[up[0]]
+    return u / np.linalg.norm(u), a["elbow_flexion"], a["forearm_twist"]
+
+
+def score(rig, true_poses, poses, sides):
+    """Per-frame errors and the summary of one run."""
+    rows = {}
+    for s in sides:
+        el, sw, tw, flex = [], [], [], []
+        for P, Q in zip(true_poses, poses):
+            ut, et, tt = arm_vectors(rig, P, s)
+            ue, ee, te = arm_vectors(rig, Q, s)
+            el.append(abs(ee - et))
+            sw.append(np.degrees(np.arccos(np.clip(ut @ ue, -1, 1))))
+            tw.append(abs((te - tt + 180) % 360 - 180))
+            flex.append(et)
+        el, sw, tw, flex = map(np.array, (el, sw, tw, flex))
+        obs = flex >= 30
+        worst = np.maximum(np.maximum(el, sw), np.where(obs, tw, 0))
+        bad = worst > 15
+        run = longest = 0
+        for b in bad:
+            run = run + 1 if b else 0
+            longest = max(longest, run)
+        rows[s] = {"elbow": float(el.mean()), "swing": float(sw.mean()),
+                   "twist": float(tw[obs].mean()) if obs.any() else float("nan"),
+                   "elbow_max": float(el.max()), "swing_max": float(sw.max()),
+                   "twist_max": float(tw[obs].max()) if obs.any() else float("nan"),
+                   "longest_off_run": int(longest), "diverged": bool(longest > 3)}
+    return rows
+
+
+def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
+    import cv2
+
+    from mocap_addon.anneal import AnnealOptions
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+    from mocap_addon.texture import TextureLearner
+    from mocap_addon.tracker import TrackOptions, track
+
+    if args.scale != 1.0:   # track on downscaled frames (K scales with them)
+        cams = [c.scaled(args.scale) for c in cams]
+    renderer = GPUPartRenderer(rig, cams, rigid=True, occlusion_penalty=args.penalty)
+    learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
+    frames = [int(f) for f in fx["frames"][:args.frames]]
+
+    def images():
+        for f in frames:
+            imgs = {}
+            for c in cams:
+                img = cv2.cvtColor(cv2.imread(fx["pattern"][c.name] % f), cv2.COLOR_BGR2RGB)
+                if args.scale != 1.0:
+                    img = cv2.resize(img, tuple(c.size), interpolation=cv2.INTER_AREA)
+                imgs[c.name] = img
+            yield f, imgs
+
+    extra = dict(kv.split("=") for kv in args.sa.split(",")) if (method == "sa" and args.sa) else {}
+    extra = {k: (int(v) if k in ("n_temps", "iters_per_temp") else float(v)) for k, v in extra.items()}
+    opt = TrackOptions(search=AnnealOptions(method=method, max_evals=evals, seed=args.seed,
+                                            speculative=args.speculative, **extra),
+                       predict=not args.no_predict, torso_check_every=10)
+    t0 = time.perf_counter()
+    gen = track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner)
+    res = None
+    while True:
+        try:
+            p = next(gen)
+        except StopIteration as stop:
+            res = stop.value
+            break
+        if args.verbose:
+            log("  " + p.message)
+    wall = time.perf_counter() - t0
+    fr = res.frames
+    n_ev = np.array([f.n_evals for f in fr])
+    sec = np.array([f.seconds for f in fr])
+    poses = np.array([f.pose for f in fr])
+    return {"poses": poses, "evals_per_frame": float(n_ev.mean()), "s_per_frame": float(sec.mean()),
+            "evals_per_s": float(n_ev.sum() / sec.sum()), "wall_s": wall, "warnings": res.warnings,
+            "low_conf_frames": int(sum(any(f.low_confidence.values()) for f in fr))}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--samples", type=int, default=6)
+    ap.add_argument("--methods", default="sa,nm,cmaes")
+    ap.add_argument("--evals", default="sa:60,nm:60,cmaes:60", help="per-part budget, e.g. sa:60,nm:40")
+    ap.add_argument("--one-view", default="best", help="method for the 1-view run ('best', a method, or 'none')")
+    ap.add_argument("--texture-every", type=int, default=10)
+    ap.add_argument("--speculative", action="store_true")
+    ap.add_argument("--sa", default="t_scale=0.15,n_temps=2,iters_per_temp=8",
+                    help="annealing schedule options, e.g. t_scale=0.15,n_temps=2,iters_per_temp=8")
+    ap.add_argument("--penalty", type=float, default=10.0,
+                    help="renderer occlusion penalty (intensity units for a fully hidden part)")
+    ap.add_argument("--scale", type=float, default=1.0, help="track on frames downscaled by this factor")
+    ap.add_argument("--no-predict", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--json", help="write the figures here")
+    args = ap.parse_args(argv)
+    log = lambda m: print(m, flush=True)  # noqa: E731
+    from tracker_footage import footage
+    from mocap_addon.prepose import prepose
+    from mocap_addon.skeleton import identity_pose
+
+    w, h = (int(x) for x in args.size.split("x"))
+    fx = footage(n_frames=120, size=(w, h), samples=args.samples, log=log, need=args.frames)
+    rig = fx["rig"]
+    n = min(args.frames, len(fx["frames"]))
+    args.frames = n
+    truth = fx["poses"][:n]
+    cams, cal = calibrated_cameras(rig, fx["stills"], [c.name for c in fx["video"]], log=log)
+    budgets = dict(kv.split(":") for kv in args.evals.split(","))
+    results = {}
+    for nv in ((2, 1) if args.one_view != "none" else (2,)):
+        use = cams[:nv]
+        clicks = first_frame_clicks(rig, use, truth[0])
+        pre = prepose(rig, use, clicks, identity_pose(rig))
+        s0 = score(rig, truth[:1], pre.pose[None], "lr")
+        log(f"\n{nv} view(s): pre-positioned start, rms {pre.rms_px:.2f} px; start error elbow "
+            f"{s0['l']['elbow']:.1f}/{s0['r']['elbow']:.1f} deg, swing {s0['l']['swing']:.1f}/{s0['r']['swing']:.1f} deg (l/r)")
+        if nv == 2:
+            methods = args.methods.split(",")
+        else:
+            if args.one_view == "best":
+                ok = [m for m in results if results[m]["ok"]] or list(results)
+                methods = [min(ok, key=lambda m: results[m]["s_per_frame"] if results[m]["ok"] else
+                               results[m]["err_sum"])]
+            else:
+                methods = [args.one_view]
+        for m in methods:
+            ev = int(budgets.get(m, 60))
+            r = run_method(rig, use, fx, pre.pose, m, ev, args, log)
+            sc = score(rig, truth, r["poses"], "lr")
+            ok = all(sc[s][k] <= BARS[k] for s in sc for k in BARS) and not any(sc[s]["diverged"] for s in sc)
+            r.update(score=sc, ok=ok, err_sum=sum(sc[s][k] for s in sc for k in BARS))
+            key = m if nv == 2 else f"{m}_1view"
+            results[key] = r
+            log(f"  {m:6s} {ev:4d} evals/part: {r['evals_per_frame']:6.0f} evals/frame, {r['evals_per_s']:5.0f} evals/s, "
+                f"{r['s_per_frame']:5.2f} s/frame | " + " | ".join(
+                    f"{s}: elbow {sc[s]['elbow']:.2f} swing {sc[s]['swing']:.2f} twist {sc[s]['twist']:.2f} "
+                    f"(max {sc[s]['elbow_max']:.1f}/{sc[s]['swing_max']:.1f}/{sc[s]['twist_max']:.1f}, "
+                    f"off-run {sc[s]['longest_off_run']})" for s in sc) + f" | bars {'MET' if ok else 'not met'}")
+    log(f"\nbars: mean elbow <= {BARS['elbow']} deg, swing <= {BARS['swing']} deg, twist <= {BARS['twist']} deg "
+        f"(elbow >= 30 deg), no > 3-frame run above 15 deg; thesis: ~1600 evals and 8-10 s per frame")
+    if "sa" in results:
+        for m, r in results.items():
+            if m != "sa" and not m.endswith("1view"):
+                log(f"  {m} vs sa: {results['sa']['s_per_frame'] / max(r['s_per_frame'], 1e-9):.2f}x faster per frame, "
+                    f"{r['evals_per_frame'] / max(results['sa']['evals_per_frame'], 1e-9):.2f}x the evaluations")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"calibration": cal, "frames": n, "size": [w, h],
+                       "runs": {k: {kk: vv for kk, vv in v.items() if kk != "poses"} for k, v in results.items()}},
+                      f, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
