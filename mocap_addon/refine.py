@@ -176,6 +176,9 @@ class RefineParams:
     stall_rel: float = 0.01
     max_iterations: int = 800
     rounds: int = 3
+    untangle: bool = True
+    """After the last round, damp the displacement locally (halving it over a 2-ring neighbourhood,
+    repeatedly) wherever it created a self-intersection the input model did not have."""
     limb_prior: bool = True
     """Before the greedy refinement, complete the limbs' girth radially from their silhouette
     vectors (:func:`limb_radial_prior`; beyond the thesis)."""
@@ -358,6 +361,33 @@ def limb_radial_prior(rig, verts, rows_vertex, rows_dv, bins=4, min_rows=12):
     return P
 
 
+def untangle(verts0, verts1, faces, rings=2, max_iter=8):
+    """Damp ``verts1 - verts0`` locally until ``verts1`` has no self-intersections ``verts0`` lacks.
+
+    Returns ``(verts (V, 3), n_new_pairs_left)``.
+    """
+    import scipy.sparse as sp
+
+    from .meshcheck import self_intersections
+
+    base = {tuple(p) for p in self_intersections(verts0, faces).tolist()}
+    E = topology(faces).edges
+    n = len(verts0)
+    A = sp.coo_matrix((np.ones(2 * len(E)), (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
+    D = verts1 - verts0
+    new = []
+    for _ in range(max_iter):
+        new = [p for p in self_intersections(verts0 + D, faces).tolist() if tuple(p) not in base]
+        if not new:
+            break
+        hit = np.zeros(n, bool)
+        hit[np.asarray(faces)[np.asarray(new).ravel()].ravel()] = True
+        for _ in range(rings):
+            hit |= (A @ hit.astype(np.float64)) > 0
+        D[hit] *= 0.5
+    return verts0 + D, len(new)
+
+
 def pin_to_zero(P, verts, fixed, radius=0.06):
     """``P (V, 3)`` minus a compactly supported correction (Wendland C2, ``radius`` metres) that
     makes it zero at the ``fixed`` vertices, so a prior never moves the landmarks."""
@@ -462,6 +492,8 @@ def refine_steps(rig, cameras, image_curves, params: RefineParams | None = None,
         verts = verts + disp[:V]
         heads = heads + disp[V:V + B]
         tails = tails + disp[V + B:]
+    if params.untangle:
+        verts, _ = untangle(verts0, verts, faces)
     out = rig.copy(name=rig.name.replace("_intermediate", "") + "_subject" if rig.name else "subject",
                    verts=verts, bone_heads=heads, bone_tails=tails)
     res = RefineResult(rig=out, history=history, displacement=verts - verts0)
