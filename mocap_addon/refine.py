@@ -18,8 +18,15 @@ Per round:
    of the field at the Q silhouette points — nothing is re-solved from scratch);
 4. the final field deforms the whole skin **and the skeleton** (6.3.3: heads and tails of all bones).
 
-Rounds repeat with the refined mesh (its silhouette generators move over the surface as it
-changes); the thesis runs one round.
+Beyond the thesis (each switchable in :class:`RefineParams`):
+
+* rounds repeat with the refined mesh (its silhouette generators move over the surface as it
+  changes); the thesis runs one round;
+* a radial limb-girth prior (:func:`limb_radial_prior`) completes the fronts and backs of limbs
+  that never reach the outer silhouette, with the landmarks pinned (:func:`pin_to_zero`);
+* a visual-hull check drops correspondences whose 3D target leaves another view's silhouette
+  (segmentation leaks), and image points the sub-pixel step could not locate are not matched;
+* :func:`untangle` damps the displacement locally where it created self-intersections.
 """
 from __future__ import annotations
 
