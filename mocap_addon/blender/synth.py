@@ -41,11 +41,11 @@ from ..rig import load_sample_rig
 from ..skeleton import posed_joints
 from ..subject import PRESETS, make_subject
 
-VERSION = 1
+VERSION = 2
 """Bump when the outputs for the same parameters change (invalidates caches)."""
 
 DEFAULT_STILLS = dict(size=(720, 576), layout="thesis", n=8, fov_deg=60.0)
-DEFAULT_VIDEO = dict(views=2, frames=120, scale=1.0, size=None, names=None, fps=25.0, motion="combined", bvh=None,
+DEFAULT_VIDEO = dict(views=2, frames=120, scale=None, size=None, names=None, fps=25.0, motion="combined", bvh=None,
                      samples=3, bounces=1, masks=False)
 
 
@@ -62,6 +62,8 @@ def _params(preset, seed, stills, video, samples, noise_px, dist, clothing_offse
         if vd["size"] is not None:
             vd["size"] = [int(x) for x in vd["size"]]
             vd["scale"] = vd["size"][0] / st["size"][0]
+        elif vd["scale"] is None:  # tracking resolution: 640 px wide (never upscaled)
+            vd["scale"] = min(1.0, 640.0 / st["size"][0])
         if vd["bvh"]:
             b = os.path.abspath(vd["bvh"])
             if not os.path.isfile(b):
@@ -102,7 +104,8 @@ def generate(out_dir, preset="big_man", seed=0, stills=None, video=None, samples
     stills : dict, ``size=(w, h)`` (default 720x576), ``layout="thesis"`` (6 cameras, Tables
         4.2/4.3) or ``"ring"`` (``n`` cameras, ``fov_deg`` horizontal field of view).
     video : dict or None/False (no take), ``views`` (2: the two nearest still cameras >= 45 deg
-        apart, or ``names``), ``frames`` (120), ``scale`` (video px per still px) or ``size``,
+        apart, or ``names``), ``frames`` (120), ``scale`` (video px per still px; default 640 px
+        wide, never upscaled) or ``size``,
         ``fps`` (25), ``motion`` (a :data:`mocap_addon.motions.MOTIONS` key, default "combined") or
         ``bvh`` (a .bvh clip retargeted to the arms, at most ``frames`` frames of it), ``samples``
         (Cycles samples per video frame, default 3, denoised), ``bounces`` (default 1) and ``masks``
@@ -238,7 +241,8 @@ def build_parser():
     ap.add_argument("--fov", type=float, default=60.0, help="ring cameras' horizontal field of view (deg)")
     ap.add_argument("--frames", type=int, default=120, help="video frames (0: no take)")
     ap.add_argument("--views", type=int, default=2, help="video views")
-    ap.add_argument("--video-scale", type=float, default=1.0, help="video pixels per still pixel")
+    ap.add_argument("--video-scale", type=float, default=None,
+                    help="video pixels per still pixel (default: 640 px wide, never upscaled)")
     ap.add_argument("--motion", default="combined", choices=sorted(motions.MOTIONS))
     ap.add_argument("--bvh", help="drive the arms with this BVH clip instead of --motion")
     ap.add_argument("--noise", type=float, default=0.0, help="click noise sigma, px per axis")

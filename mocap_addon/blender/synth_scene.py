@@ -304,6 +304,7 @@ def build_lights(collection, seed=0, subject_height=1.8):
     objs = []
     sun = bpy.data.lights.new("Synth Sun", 'SUN')
     sun.energy = 1.2
+    sun.color = (1.0, 0.93, 0.84)
     o = bpy.data.objects.new("Synth Sun", sun)
     o.rotation_euler = (math.radians(40), 0.0, float(rng.uniform(0, 2 * np.pi)))
     collection.objects.link(o)
@@ -312,6 +313,7 @@ def build_lights(collection, seed=0, subject_height=1.8):
         L = bpy.data.lights.new(f"Synth Area {i}", 'AREA')
         L.energy = 350.0
         L.size = 3.0
+        L.color = (1.0, 0.96, 0.9)
         o = bpy.data.objects.new(f"Synth Area {i}", L)
         az = rng.uniform(0, 2 * np.pi)
         pos = np.array([4.5 * math.cos(az), 4.5 * math.sin(az), subject_height + 2.0])
@@ -330,7 +332,7 @@ def _track_euler(direction):
     return Vector(direction.tolist()).to_track_quat('-Z', 'Y').to_euler()
 
 
-def setup_world(scene, color=(0.35, 0.4, 0.45), strength=0.35):
+def setup_world(scene, color=(0.42, 0.41, 0.40), strength=0.35):
     world = bpy.data.worlds.new("Synth World")
     world.use_nodes = True
     bg = next(n for n in world.node_tree.nodes if n.type == 'BACKGROUND')

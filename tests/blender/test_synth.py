@@ -68,6 +68,14 @@ def test_job_files_are_valid_and_consistent(data):
     for tv in take.views:  # per-frame masks: the subject, and it moves
         m1, m4 = (jobs.image_size(tv.frames.replace("frame_", "mask_") % f) for f in (1, 4))
         assert m1 == (160, 128) and m4 == (160, 128)
+    # the generic scene for build-model: the sample rig, untouched (not the subject)
+    bpy.ops.wm.open_mainfile(filepath=paths["generic_blend"])
+    arms = [o for o in bpy.data.objects if o.type == 'ARMATURE']
+    assert len(arms) == 1 and not any(o.type == 'CAMERA' for o in bpy.data.objects)
+    body = next(o for o in bpy.data.objects if o.type == 'MESH')
+    co = np.empty(len(body.data.vertices) * 3)
+    body.data.vertices.foreach_get("co", co)
+    assert np.allclose(co.reshape(-1, 3), load_sample_rig().verts, atol=1e-5)
 
 
 def test_hidden_landmarks_are_the_occluded_ones(data):
@@ -206,6 +214,9 @@ def test_video_cameras_are_scaled_still_cameras(data):
         s = v.size[0] / stills[n].size[0]
         assert np.allclose((stills[n].project(X) + 0.5) * s - 0.5, v.project(X))
         assert np.allclose(v.R, stills[n].R) and np.allclose(v.t, stills[n].t)
+        # the standing subject fills >= 60 % of the video image height
+        top, bottom = v.project(np.array([[0, 0, truth["rest"]["height_m"]], [0, 0, 0.0]]))
+        assert 0.6 <= (bottom[1] - top[1]) / v.size[1] <= 0.85
 
 
 def test_cache_and_cli(data, tmp_path):
