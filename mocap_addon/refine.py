@@ -242,11 +242,13 @@ def hull_regions(cameras, image_curves, tol_px):
     """Per view (H, W) bool: inside the image silhouette or within ``tol_px`` of it."""
     import cv2
 
-    from .silhouette import polygon_mask
-
     out = []
     for cam, c in zip(cameras, image_curves):
-        inside = polygon_mask(_curve_uv(c), cam.size)
+        w, h = cam.size
+        fill = np.zeros((h, w), np.uint8)
+        pts = np.round(_curve_uv(c) * 16).astype(np.int32).reshape(-1, 1, 2)
+        cv2.fillPoly(fill, [pts], 1, cv2.LINE_8, shift=4)    # +-0.5 px at the outline: within tol
+        inside = fill > 0
         d = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 5)
         out.append(d <= tol_px)
     return out
