@@ -44,6 +44,9 @@ class TrackOptions:
         (they carry the upper arm's twist); the thesis scores the searched part only.
     hand_in_forearm : bool, the forearm search scores the hand too (it shows the forearm twist).
     step_scale : float, multiplies the initial simplex steps (``dofs.steps``).
+    polish_evals : int, beyond the thesis: after the hierarchical stages, a joint Nelder-Mead over all
+        free DOFs of each arm (half steps, this many evaluations, scoring upper arm + forearm + hand),
+        so shoulder twist and forearm twist can trade off; 0 = off.
     torso_check_every : int, measure the torso criterion every N frames (it costs a full render).
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
         first-frame value (and ``torso_warn_min`` more intensity units).
@@ -58,6 +61,7 @@ class TrackOptions:
     step_scale: float = 1.0
     torso_check: bool = True
     torso_check_every: int = 5
+    polish_evals: int = 0
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -65,7 +69,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "step_scale",
-                 "torso_check", "torso_check_every", "torso_warn_factor", "torso_warn_min"}
+                 "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
@@ -246,6 +250,20 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 crit[part], err[part], vis[part] = obj.best
                 if vis[part] < LOW_CONFIDENCE_V:
                     fw.append(f"frame {frame}: {part} mostly hidden (V={vis[part]:.2f}); low confidence")
+        if opt.polish_evals > 0:
+            for s, a in arms.items():
+                free = opt.dofs.free(range(5))
+                masks = [_part_id(f"{p}_{s}") for p in ("upper_arm", "forearm", "hand")]
+                renderer.begin_part(a.upper, pose, mask_parts=masks, root_offset=root_offset)
+                obj = _Objective(renderer, a, pose, cur[s], free)
+                so = AnnealOptions(method="nm", max_evals=opt.polish_evals, seed=opt.search.seed)
+                res = minimize(obj, cur[s][list(free)], 0.5 * a.step[list(free)] * opt.step_scale,
+                               a.lower[list(free)], a.upper_bounds[list(free)], so)
+                cur[s][list(free)] = res.x
+                n_evals += res.n_evals
+                n_calls += res.n_calls
+                renderer.end_part()
+                pose = a.apply(pose, cur[s])[0]
         params = cur
         vis_prev = dict(vis)
         torso = None
