@@ -30,6 +30,11 @@ from .rig import PARTS
 from .skeleton import skin
 
 
+TRACK_SEARCH_DEFAULTS = {"method": "sa", "max_evals": 60, "t_scale": 0.15, "n_temps": 2, "iters_per_temp": 8}
+"""Per-part search defaults for frame-to-frame tracking: a short, cool annealing schedule (the
+start is already close), most of the budget left to the T = 0 polish (bench/tracker.py)."""
+
+
 @dataclass
 class TrackOptions:
     """Tracker settings (parsable from a take file, see :meth:`from_dict`).
@@ -53,7 +58,7 @@ class TrackOptions:
     """
 
     arms: tuple = ("l", "r")
-    search: AnnealOptions = field(default_factory=lambda: AnnealOptions(max_evals=160))
+    search: AnnealOptions = field(default_factory=lambda: AnnealOptions(**TRACK_SEARCH_DEFAULTS))
     dofs: JointConfig = field(default_factory=JointConfig)
     predict: bool = True
     score_children: bool = False
@@ -77,7 +82,7 @@ class TrackOptions:
         for a in arms:
             if a not in ("l", "r"):
                 raise MocapError(f"tracking.arms: {a!r} is not 'l' or 'r'")
-        search = AnnealOptions.from_dict(d.pop("search", {"max_evals": 160}))
+        search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
         return cls(arms=arms, search=search, dofs=dofs, **d)
 

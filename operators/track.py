@@ -66,7 +66,7 @@ class MOCAP_OT_track(bpy.types.Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     method: bpy.props.EnumProperty(name="Search", items=_METHODS, default='sa')
-    max_evals: bpy.props.IntProperty(name="Evaluations per part", default=160, min=10, max=5000,
+    max_evals: bpy.props.IntProperty(name="Evaluations per part", default=60, min=10, max=5000,
                                      description="Criterion evaluations per body part and frame")
     predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)
 
@@ -89,8 +89,9 @@ class MOCAP_OT_track(bpy.types.Operator):
         from ..mocap_addon.blender import track_io
         from ..mocap_addon.tracker import TrackOptions
         take = take_from_scene(context.scene)
-        opt = TrackOptions(search=AnnealOptions(method=self.method, max_evals=self.max_evals),
-                           predict=self.predict)
+        from ..mocap_addon.tracker import TRACK_SEARCH_DEFAULTS
+        opt = TrackOptions(search=AnnealOptions(**{**TRACK_SEARCH_DEFAULTS, "method": self.method,
+                                                   "max_evals": self.max_evals}), predict=self.predict)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

@@ -255,7 +255,7 @@ def make_renderer(inputs: TrackInputs):
     return GPUPartRenderer(inputs.rig, inputs.cameras, rigid=True, occlusion_penalty=OCCLUSION_PENALTY)
 
 
-def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=10, keyer=None):
+def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=5, keyer=None):
     """Track and key, as a generator of Progress; returns the :class:`~mocap_addon.tracker.TrackResult`.
 
     Parameters
