@@ -38,7 +38,6 @@ from .. import camrigs, motions
 from ..camera import Camera, undistort_pixels
 from ..errors import MocapError
 from ..rig import load_sample_rig
-from ..skeleton import posed_joints
 from ..subject import PRESETS, make_subject
 
 VERSION = 2
