@@ -197,9 +197,9 @@ def test_true_angles_reproduce_the_rendered_pose(data):
     for i in range(0, 8, 3):
         pose = pose_from_angles(subj, {s: {k: v[i] for k, v in a.items()} for s, a in ang.items()})
         V = skin(subj, pose)
-        assert np.abs(V - npz["frame_verts"][i]).max() < 1e-3
+        assert np.abs(V - npz["frame_verts"][i]).max() < 1e-4  # 0.1 mm (measured ~3 um)
     V = skin(subj, pose_from_angles(subj, truth["still"]["angles"]))
-    assert np.abs(V - npz["still_verts"]).max() < 1e-3
+    assert np.abs(V - npz["still_verts"]).max() < 1e-4
     # the arms really move over the take
     assert np.ptp(ang["l"]["elbow_flexion"]) > 20
     assert np.abs(npz["frame_verts"][0] - npz["frame_verts"][3]).max() > 0.05
