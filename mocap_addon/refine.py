@@ -370,7 +370,7 @@ def limb_radial_prior(rig, verts, rows_vertex, rows_dv, bins=4, min_rows=12):
     return P
 
 
-def untangle(verts0, verts1, faces, rings=2, max_iter=8):
+def untangle(verts0, verts1, faces, rings=2, max_iter=16):
     """Damp ``verts1 - verts0`` locally until ``verts1`` has no self-intersections ``verts0`` lacks.
 
     Returns ``(verts (V, 3), n_new_pairs_left)``.
@@ -385,13 +385,13 @@ def untangle(verts0, verts1, faces, rings=2, max_iter=8):
     A = sp.coo_matrix((np.ones(2 * len(E)), (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
     D = verts1 - verts0
     new = []
-    for _ in range(max_iter):
+    for it in range(max_iter):
         new = [p for p in self_intersections(verts0 + D, faces).tolist() if tuple(p) not in base]
         if not new:
             break
         hit = np.zeros(n, bool)
         hit[np.asarray(faces)[np.asarray(new).ravel()].ravel()] = True
-        for _ in range(rings):
+        for _ in range(rings + it // 2):      # widen the damped patch when it does not suffice
             hit |= (A @ hit.astype(np.float64)) > 0
         D[hit] *= 0.5
     return verts0 + D, len(new)
