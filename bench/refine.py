@@ -103,11 +103,12 @@ def scenario(title, g, true, inter, cams, masks, rounds, out, plot=True, photos=
               f"re-solve from scratch each step {t_direct:.3f} s  (x{t_direct / max(t_inc, 1e-9):.1f})")
     report_accuracy(g, true, inter, res.rig, cams, masks, truth)
     if photos is not None:
-        curves_a = [segment.image_silhouette(c.name, image=im, model_mask=S.rasterize(inter.verts, g.faces, c))
+        curves_a = [segment.image_silhouette(c.name, image=im, model_mask=S.rasterize(inter.verts, g.faces, c),
+                                             band_px=segment.seed_band_px(c, inter.verts))
                     for c, im in zip(cams, photos)]
         e_a = [curve_distance(cu.uv, tc) for cu, tc in zip(curves_a, truth)]
         conf = np.mean([cu.confident.mean() for cu in curves_a])
-        print(f"\nautomatic segmentation (GrabCut seeded by the intermediate): image silhouette to the true "
+        print(f"\nautomatic segmentation (GrabCut seeded by the intermediate, band = 2.5 cm projected): image silhouette to the true "
               f"outline mean {np.mean([e.mean() for e in e_a]):.3f} px, median {np.mean([np.median(e) for e in e_a]):.3f} px, "
               f"p95 {np.mean([np.percentile(e, 95) for e in e_a]):.2f} px; {100 * conf:.0f} % of it located in the "
               f"image (the rest is left out of the matching)")

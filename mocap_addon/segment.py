@@ -229,7 +229,7 @@ def grabcut_segment(image, model_mask, band_px=None, iterations=4, seed=0):
         raise MocapError("the projected model is empty in this view; cannot seed GrabCut")
     ys = np.flatnonzero(m.any(axis=1))
     height = ys[-1] - ys[0] + 1
-    band = int(band_px or max(4, round(0.03 * height)))
+    band = int(round(band_px)) if band_px else int(max(4, round(0.03 * height)))
     ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
     dil = cv2.dilate(m.astype(np.uint8), ker) > 0
     ero = cv2.erode(m.astype(np.uint8), ker) > 0
@@ -294,8 +294,15 @@ def _unmix_sampler(prof_img, inner=(1.25, 3.0)):
     return sample
 
 
+def seed_band_px(camera, verts, margin_m=0.025, min_px=3.0):
+    """GrabCut band width (pixels) for a model whose surface may be ``margin_m`` metres off: the
+    margin projected at the model's median depth in ``camera`` (at least ``min_px``)."""
+    z = camera.to_camera(np.asarray(verts, float))[:, 2]
+    return max(float(min_px), float(camera.focal * margin_m / np.median(z[z > 0])))
+
+
 def image_silhouette(view="", mask=None, image=None, background=None, model_mask=None, spacing=0.5,
-                     camera=None) -> ImageSilhouette:
+                     camera=None, band_px=None) -> ImageSilhouette:
     """The image silhouette of one view from the best available source.
 
     Parameters
@@ -306,6 +313,8 @@ def image_silhouette(view="", mask=None, image=None, background=None, model_mask
     model_mask : (H, W) projected intermediate model (seeds GrabCut when no mask/plate is given).
     spacing : float output spacing, pixels.
     camera : Camera, optional; if it has lens distortion the outline is undistorted to ideal pixels.
+    band_px : float, optional GrabCut band around the projected model (see :func:`seed_band_px`;
+        default 3 % of the projection's height).
     """
     confident = None
     if mask is not None:
@@ -326,7 +335,7 @@ def image_silhouette(view="", mask=None, image=None, background=None, model_mask
             if model_mask is None:
                 raise MocapError(f"view {view!r}: automatic segmentation needs the projected model or a "
                                  "background plate")
-            seg = grabcut_segment(image, model_mask)
+            seg = grabcut_segment(image, model_mask, band_px=band_px)
             prof = img
             source = "grabcut"
         chain = _outer_chain(seg > 0)

@@ -104,7 +104,9 @@ def image_silhouettes(scene, rig, views, source='MASKS', progress=None):
         if img.shape[1] != cam.size[0] or img.shape[0] != cam.size[1]:
             raise MocapError(f"view {v.name}: image is {img.shape[1]}x{img.shape[0]} but its camera is "
                              f"{cam.size[0]}x{cam.size[1]}")
-        sils.append(segment.image_silhouette(v.name, mask=mask, image=photo, model_mask=model_mask, camera=cam))
+        band = segment.seed_band_px(cam, rig.verts) if mask is None else None
+        sils.append(segment.image_silhouette(v.name, mask=mask, image=photo, model_mask=model_mask, camera=cam,
+                                             band_px=band))
         if progress:
             progress(f"silhouette {v.name}: {sils[-1].source}, {len(sils[-1].uv)} points")
     return sils

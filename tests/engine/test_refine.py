@@ -128,7 +128,8 @@ def test_automatic_segmentation_refinement():
     masks = RS.make_masks(true, cams, supersample=2)
     imgs, plates = RS.make_photos(masks, seed=5)
     truth = [S.model_silhouette(true.verts, true.faces, c).uv for c in cams]
-    curves = [segment.image_silhouette(c.name, image=im, model_mask=S.rasterize(inter.verts, inter.faces, c)).uv
+    curves = [segment.image_silhouette(c.name, image=im, model_mask=S.rasterize(inter.verts, inter.faces, c),
+                                       band_px=segment.seed_band_px(c, inter.verts))
               for c, im in zip(cams, imgs)]
     res = RF.refine(inter, cams, curves)
     err = RF.silhouette_errors(res.rig.verts, res.rig.faces, cams, truth)
