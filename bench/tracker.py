@@ -167,7 +167,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
     extra = {k: (int(v) if k in ("n_temps", "iters_per_temp") else float(v)) for k, v in extra.items()}
     opt = TrackOptions(search=AnnealOptions(method=method, max_evals=evals, seed=args.seed,
                                             speculative=args.speculative, **extra),
-                       predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish)
+                       predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
+                       step_scale=args.step_scale, score_children=args.score_children)
     t0 = time.perf_counter()
     gen = track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner)
     res = None
@@ -199,6 +200,9 @@ def main(argv=None):
     ap.add_argument("--one-view", default="best", help="method for the 1-view run ('best', a method, or 'none')")
     ap.add_argument("--texture-every", type=int, default=10)
     ap.add_argument("--speculative", action="store_true")
+    ap.add_argument("--score-children", action="store_true",
+                    help="the upper-arm search also scores the forearm and hand (they show its twist)")
+    ap.add_argument("--step-scale", type=float, default=1.0, help="multiplies the initial simplex steps")
     ap.add_argument("--polish", type=int, default=0, help="joint 5-DOF polish evaluations per arm and frame")
     ap.add_argument("--sa", default="t_scale=0.15,n_temps=2,iters_per_temp=8",
                     help="annealing schedule options, e.g. t_scale=0.15,n_temps=2,iters_per_temp=8")
