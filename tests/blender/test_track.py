@@ -174,3 +174,29 @@ def test_bad_inputs_fail_before_work(world, tmp_path):
     mo.modifiers.new("Armature", 'ARMATURE').object = obj
     with pytest.raises(MocapError, match="upper_arm_l.*bones"):
         track_io.prepare(_take(world, rig="Stick"), scene)
+
+
+def test_track_in_scene_cli_entry(world):
+    d, scene, rig, cams, truth, take = world
+    lines = []
+    holder = {}
+
+    class Factory:
+        def __call__(self, inputs):
+            holder["r"] = _mock(inputs, truth)
+            return holder["r"]
+
+    from mocap_addon.blender import track_io as tio
+    orig = tio.make_renderer
+    tio.make_renderer = Factory()
+    try:
+        rep = tio.track_in_scene(scene, _take(world), method="nelder-mead", frame_range=(2, 4),
+                                 progress=lines.append, options=_opts())
+    finally:
+        tio.make_renderer = orig
+    tr = rep["tracking"]
+    assert tr["method"] == "nm" and tr["frames_tracked"] == 3 and tr["frame_start"] == 2
+    assert len(lines) == 3 and lines[0].startswith("[1/3]")
+    assert set(tr["frames"][0]["angles_deg"]) == {"l", "r"} and "prepose" in tr
+    with pytest.raises(MocapError, match="method"):
+        tio.track_in_scene(scene, _take(world), method="bfgs")
