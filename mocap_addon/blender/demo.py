@@ -71,13 +71,19 @@ def run(args, progress):
         track_rep = json.load(f)
     with open(paths["truth"]) as f:
         truth = json.load(f)
-    from . import demo_score
+    from . import demo_overlays, demo_score
 
+    import bpy
+
+    overlays = os.path.join(out, "overlays")
+    ov = demo_overlays.landmark_overlays(paths["capture"], build_rep, overlays)
+    ov += demo_overlays.tracked_mesh_overlays(bpy.context.scene, paths["take"], overlays)
+    ov += sorted(os.path.join(out, f) for f in os.listdir(out) if f.startswith("silhouette_") and f.endswith(".png"))
     score = demo_score.score(build_rep, track_rep, truth, out, paths)
     times["total_s"] = round(time.perf_counter() - t0, 2)
     report = {"command": "demo", "outputs": {
         "blend": track_ns.out, "subject_blend": build_ns.out, "bvh": exp_ns.out, "report": os.path.join(out, "report.json"),
-        "sample": sample}, "timings_s": times, "score": score, "build": build_rep, "track": track_rep}
+        "sample": sample, "overlays": overlays}, "overlay_files": ov, "timings_s": times, "score": score, "build": build_rep, "track": track_rep}
     from .output import write_json_atomic
 
     write_json_atomic(os.path.join(out, "report.json"), report)
