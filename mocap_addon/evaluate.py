@@ -7,20 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera, rotation_angle_deg
-
-
-def similarity_fit(X, Y):
-    """Umeyama: ``(s, R, T)`` minimising ``|s R X + T - Y|^2`` for (N, 3) point sets."""
-    X, Y = np.asarray(X, float), np.asarray(Y, float)
-    mx, my = X.mean(0), Y.mean(0)
-    A, B = X - mx, Y - my
-    U, S, Vt = np.linalg.svd(B.T @ A / len(X))
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
-    R = U @ D @ Vt
-    s = float(np.trace(np.diag(S) @ D) / (A ** 2).sum(1).mean())
-    return s, R, my - s * R @ mx
+from .calibrate import similarity_fit
+from .camera import rotation_angle_deg
 
 
 def calibration_errors(est_points: dict, true_points: dict, est_cams: dict, true_cams: dict) -> dict:
