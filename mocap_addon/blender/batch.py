@@ -130,8 +130,14 @@ def ensure_registered():
 def main(argv=None) -> int:
     """Run one command; returns the exit code (never raises)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    # FFmpeg (inside cv2) logs its own lines ("moov atom not found") before the job-file check reports the
+    # unreadable video in one line; quiet it unless the user asked for its log level
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     try:
-        args = build_parser().parse_args(argv)
+        if argv[:1] == ["synth"]:  # the generator parses its own options (argparse.REMAINDER would
+            args = argparse.Namespace(command="synth", out=None, rest=argv[1:])  # swallow/reorder them)
+        else:
+            args = build_parser().parse_args(argv)
         ensure_registered()
         from . import pipeline
 

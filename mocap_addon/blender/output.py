@@ -27,12 +27,20 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def _default_mode() -> int:
+    """Permission bits a plain ``open(path, "w")`` would give (0666 less the umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def write_json_atomic(path: str, data) -> str:
     """Write ``data`` as indented JSON to ``path`` via a temporary file + rename."""
     path = os.path.abspath(path)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=os.path.dirname(path))
     try:
+        os.chmod(tmp, _default_mode())  # mkstemp makes 0600; a report is an ordinary output file
         with os.fdopen(fd, "w") as f:
             json.dump(data, f, indent=1, default=_json_default, allow_nan=False)
         os.replace(tmp, path)

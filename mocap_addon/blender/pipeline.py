@@ -21,7 +21,11 @@ def open_scene(path):
         return
     if not os.path.isfile(path):
         raise MocapError(f"--scene: file not found: {path}")
-    bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
+    try:
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
+    except RuntimeError as err:  # not a .blend, truncated, newer format: bad input, not a crash
+        msg = str(err).strip().removeprefix("Error: ").splitlines()[0]
+        raise MocapError(f"--scene {path}: cannot open it as a .blend ({msg})") from None
 
 
 def report_path(args, default_name="report.json"):
@@ -81,11 +85,24 @@ def cmd_build_model(args, progress):
         bpy.context.scene, capture, stage=args.stage, bundle=not args.no_bundle, stance=not args.no_stance,
         progress=progress, output_dir=os.path.dirname(os.path.abspath(args.out)))
     report.update(result.get("report", {}) if isinstance(result, dict) else {})
+    _remember_generic(bpy.context.scene, report.get("generic") or {})
     progress(f"saving {args.out}")
     save_blend_atomic(args.out)
     write_json_atomic(report_path(args), report)
     progress(f"wrote {args.out} and {report_path(args)}")
     return 0
+
+
+def _remember_generic(scene, generic):
+    """Record the generic model the build used in ``Scene.mocap`` when the scene named none (a job run
+    on a plain .blend), so ``track --apply-to-generic`` on the saved file finds the user's rig."""
+    st = getattr(scene, "mocap", None)
+    if st is None:
+        return
+    for key in ("armature", "mesh"):
+        obj = bpy.data.objects.get(generic.get(key) or "")
+        if obj is not None and getattr(st, key, None) is None:
+            setattr(st, key, obj)
 
 
 def cmd_track(args, progress):
@@ -131,4 +148,4 @@ def cmd_synth(args, progress):
     rest = list(args.rest or [])
     if rest and rest[0] == "--":
         rest = rest[1:]
-    return int(synth.cli_main(["--out", args.out] + rest) or 0)
+    return int(synth.cli_main((["--out", args.out] if args.out else []) + rest) or 0)
