@@ -472,3 +472,49 @@ def test_scene_that_is_not_a_blend_is_bad_input(res, tmp_path):
     r = C.run_cli(["export", "--scene", fake, "--out", tmp_path / "x.bvh"], res)
     _one_error_line(r, "--scene", "fake.blend", "cannot open")
     assert not (tmp_path / "x.bvh").exists()
+
+
+# ---------------------------------------------------------------------------- demo (opt-in: ~30 s idle)
+@pytest.mark.skipif(not os.environ.get("MOCAP_TEST_DEMO"),
+                    reason="demo --quick takes ~30 s on an idle 2-core machine; set MOCAP_TEST_DEMO=1")
+def test_demo_quick_outputs_and_truth_read_only_when_scoring(res, tmp_path):
+    """``batch.main(["demo", "--quick"])``: the outputs exist, and truth.json / truth_mesh.npz are not
+    opened for reading between the start of build-model (stage 2/5) and the scoring stage (5/5)."""
+    out = tmp_path / "demo"
+    body = f"""
+import builtins, json
+stage = ["start"]
+reads = []
+real_open, real_progress = builtins.open, batch.progress
+def spy_open(file, mode="r", *a, **k):
+    name = str(file)
+    if os.path.basename(name) in ("truth.json", "truth_mesh.npz") and not any(c in mode for c in "wax+"):
+        reads.append([os.path.basename(name), stage[0]])
+    return real_open(file, mode, *a, **k)
+def spy_progress(msg):
+    if len(msg) > 3 and msg[1] == "/" and msg[3] == " ":
+        stage[0] = msg[:3]
+    real_progress(msg)
+builtins.open = spy_open
+batch.progress = spy_progress
+code = batch.main(["demo", "--quick", "--out", {str(out)!r}])
+builtins.open = real_open
+print("READS " + json.dumps(reads), flush=True)
+sys.exit(code)
+"""
+    t = time.perf_counter()
+    r = C.run_wrapper(body, res, tmp_path, timeout=600)
+    print(f"demo --quick: {time.perf_counter() - t:.1f} s")
+    assert r.returncode == 0, r.stderr[-3000:]
+    reads = json.loads(next(ln for ln in r.stdout.splitlines() if ln.startswith("READS "))[6:])
+    assert reads and all(st in ("start", "1/5", "5/5") for _, st in reads), reads
+    assert any(st == "5/5" for _, st in reads)                 # scoring did read it
+    for name in ("demo.blend", "subject.blend", "demo.bvh", "report.json", "angles.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert [n for n in os.listdir(out / "overlays") if n.endswith(".png")]
+    with open(out / "report.json") as f:
+        rep = json.load(f)
+    assert {"score", "timings_s", "outputs", "build", "track"} <= set(rep)
+    assert "errors against the synthetic ground truth" in r.stdout
+    d = C.dump_blend(out / "demo.blend", res)
+    assert d["objects"]["MakeHuman_subject"]["keyed_frames"]
