@@ -110,15 +110,17 @@ def cmd_track(args, progress):
     from . import track_io
 
     check_out_path(args.out, (".blend",))
-    take = load_take(args.take)
-    open_scene(args.scene)
     frames = None
-    if args.frames:
+    if args.frames:  # checked before any work (opening the scene takes a while)
         try:
             a, b = (int(x) for x in args.frames.split(":"))
         except ValueError:
             raise MocapError(f"--frames {args.frames!r}: expected START:END, e.g. 1:120") from None
+        if b < a:
+            raise MocapError(f"--frames {args.frames!r}: END {b} is before START {a} (zero frames to track)")
         frames = (a, b)
+    take = load_take(args.take)
+    open_scene(args.scene)
     rep = track_io.track_in_scene(bpy.context.scene, take, method=args.method, frame_range=frames,
                                   apply_to_generic=args.apply_to_generic, progress=progress)
     report = {"command": "track", "take": os.path.abspath(args.take)}

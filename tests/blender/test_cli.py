@@ -208,6 +208,7 @@ def _one_error_line(r, *needles):
     assert line.startswith("error: "), line
     for n in needles:
         assert n in line, (n, line)
+    print(line)  # shown with -s
     return line
 
 
@@ -322,7 +323,7 @@ def test_bad_frames_option(frames, job, built, res, tmp_path):
     assert not os.listdir(tmp_path)
 
 
-@pytest.mark.parametrize("frames,needles", [("3:2", ["3..2", "empty"]), ("1:99", ["cam3", "frame 5", "missing"])])
+@pytest.mark.parametrize("frames,needles", [("3:2", ["--frames '3:2'", "before START", "zero frames"]), ("1:99", ["cam3", "frame 5", "missing"])])
 def test_frames_outside_the_take(frames, needles, job, built, res, tmp_path):
     out, _ = built
     r = C.run_cli(["track", "--scene", out / "subject.blend", "--take", job / "take.json", "--frames", frames,
