@@ -519,3 +519,27 @@ sys.exit(code)
     assert "errors against the synthetic ground truth" in r.stdout
     d = C.dump_blend(out / "demo.blend", res)
     assert d["objects"]["MakeHuman_subject"]["keyed_frames"]
+
+
+def test_extension_cli_command_shares_main(job, res, tmp_path):
+    """Registering the extension registers ``markerless_mocap`` with ``bpy.utils.register_cli_command``
+    (``blender -c markerless_mocap ...``); its callback is ``batch.main`` with the same exit codes."""
+    body = f"""
+import bpy
+seen = {{}}
+real = bpy.utils.register_cli_command
+def spy(name, fn):
+    seen[name] = fn
+    return real(name, fn)
+bpy.utils.register_cli_command = spy
+mod.register()
+fn = seen["markerless_mocap"]
+print("CODES", fn(["--help"]), fn(["frobnicate"]),
+      fn(["build-model", "--capture", {str(job / "nothere.json")!r}, "--out", {str(tmp_path / "s.blend")!r}]),
+      flush=True)
+mod.unregister()
+"""
+    r = C.run_wrapper(body, res, tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "CODES 0 2 2" in r.stdout, r.stdout[-2000:]
+    assert "error: nothere.json: job file not found" in r.stderr
