@@ -105,6 +105,16 @@ def _remember_generic(scene, generic):
             setattr(st, key, obj)
 
 
+def _set_scene_fps(scene, fps):
+    """Play the keyed frames at the take's clock (frame f = time (f - 1) / fps), so the saved scene and
+    the BVH/FBX exported from it run at the speed of the footage. ``fps`` None: the scene's rate was
+    the take clock already."""
+    if not fps:
+        return
+    scene.render.fps = max(1, int(round(fps)))
+    scene.render.fps_base = scene.render.fps / float(fps)
+
+
 def cmd_track(args, progress):
     from ..jobs import load_take
     from . import track_io
@@ -123,6 +133,7 @@ def cmd_track(args, progress):
     open_scene(args.scene)
     rep = track_io.track_in_scene(bpy.context.scene, take, method=args.method, frame_range=frames,
                                   apply_to_generic=args.apply_to_generic, progress=progress)
+    _set_scene_fps(bpy.context.scene, take.fps)
     report = {"command": "track", "take": os.path.abspath(args.take)}
     report.update(rep if isinstance(rep, dict) else {})
     progress(f"saving {args.out}")

@@ -126,13 +126,17 @@ def _bvh_motion(path):
     return lines, n, rows, n_channels
 
 
-def test_export_bvh_and_fbx(tracked, res):
+def test_export_bvh_and_fbx(tracked, job, res):
     out, _ = tracked
     r = C.run_cli(["export", "--scene", out / "tracked.blend", "--out", out / "x.bvh",
                    "--report", out / "report_bvh.json"], res)
     assert r.returncode == 0, r.stderr[-3000:]
     lines, n, rows, n_channels = _bvh_motion(out / "x.bvh")
     assert lines[0] == "HIERARCHY" and n == FRAMES and len(rows) == FRAMES
+    with open(job / "take.json") as f:
+        fps = json.load(f)["fps"]
+    frame_time = float(lines[lines.index("MOTION") + 2].split(":")[1])
+    assert abs(frame_time - 1 / fps) < 1e-5, (frame_time, fps)    # the take's clock, not Blender's 24 fps
     assert all(len(row) == n_channels for row in rows)
     assert any("upperarm01.L" in ln for ln in lines)
     motion = np.array(rows, float)
