@@ -48,6 +48,9 @@ def export_action(scene, path, fmt, rig_name=None) -> dict:
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix="." + fmt, dir=folder)
     os.close(fd)
+    from .output import _default_mode
+
+    os.chmod(tmp, _default_mode())  # mkstemp makes 0600; an export is an ordinary output file
     view_layer = bpy.context.view_layer
     for o in view_layer.objects:
         o.select_set(False)
