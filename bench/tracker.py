@@ -135,7 +135,9 @@ def score(rig, true_poses, poses, sides):
                    "twist": float(tw[obs].mean()) if obs.any() else float("nan"),
                    "elbow_max": float(el.max()), "swing_max": float(sw.max()),
                    "twist_max": float(tw[obs].max()) if obs.any() else float("nan"),
-                   "longest_off_run": int(longest), "diverged": bool(longest > 3)}
+                   "longest_off_run": int(longest), "diverged": bool(longest > 3),
+                   "first_off_frame": int(np.argmax(bad)) + 1 if bad.any() else None,
+                   "per_frame_worst": np.round(worst, 1).tolist()}
     return rows
 
 
