@@ -200,7 +200,7 @@ def main(argv=None):
     ap.add_argument("--methods", default="sa,nm,cmaes")
     ap.add_argument("--evals", default="sa:60,nm:60,cmaes:60", help="per-part budget, e.g. sa:60,nm:40")
     ap.add_argument("--one-view", default="best", help="method for the 1-view run ('best', a method, or 'none')")
-    ap.add_argument("--texture-every", type=int, default=10)
+    ap.add_argument("--texture-every", type=int, default=1)
     ap.add_argument("--speculative", action="store_true")
     ap.add_argument("--score-children", action="store_true",
                     help="the upper-arm search also scores the forearm and hand (they show its twist)")

@@ -255,7 +255,7 @@ def make_renderer(inputs: TrackInputs):
     return GPUPartRenderer(inputs.rig, inputs.cameras, rigid=True, occlusion_penalty=OCCLUSION_PENALTY)
 
 
-def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=5, keyer=None):
+def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=1, keyer=None):
     """Track and key, as a generator of Progress; returns the :class:`~mocap_addon.tracker.TrackResult`.
 
     Parameters
@@ -263,7 +263,8 @@ def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=5, keyer=Non
     inputs : from :func:`prepare`.
     renderer : PartRenderer (default :func:`make_renderer`).
     chunk : keyframes are written every ``chunk`` frames (and at the end / on error / on close).
-    texture_every : refresh the textures every N frames (thesis 7.4).
+    texture_every : refresh the textures every N frames (thesis 7.4: "every few frames"); 1 measured
+        best on the bench (right arm over 120 frames: elbow 3.4 vs 13.1 deg with 5).
     keyer : callable(list of FrameResult) writing keys (default: keys on ``inputs.arm_obj``).
     """
     from ..texture import TextureLearner
