@@ -21,10 +21,13 @@ import numpy as np
 
 from ..errors import MocapError
 
-FULL = dict(still_size=(720, 576), frames=96, video_scale=320 / 720, samples=10, noise_px=1.0, motion="combined")
-"""The demo's sample: the thesis's 6-camera layout at 720x576, 1 px click noise, and 96 frames of the
-combined arm motion from two of the still cameras, downscaled to 320x256 to fit the 10-minute budget."""
-QUICK = dict(still_size=(360, 288), frames=12, video_scale=0.5, samples=4, noise_px=1.0, motion="forearm_twist")
+FULL = dict(still_size=(720, 576), frames=120, video_scale=320 / 720, samples=10, noise_px=1.0, motion="combined",
+            video_views=("cam1", "cam6"))
+"""The demo's sample: the thesis's 6-camera layout at 720x576, 1 px click noise, and 120 frames of the
+combined arm motion filmed by two of the still cameras (cam1, frontal at 18 m, and cam6, 35 degrees to
+the subject's right, so both arms are seen twice), downscaled to 320x256 to fit the 10-minute budget."""
+QUICK = dict(still_size=(360, 288), frames=12, video_scale=0.5, samples=4, noise_px=1.0, motion="forearm_twist",
+             video_views=("cam1", "cam6"))
 
 
 def run(args, progress):
@@ -39,7 +42,8 @@ def run(args, progress):
 
     progress(f"1/5 generating the sample capture in {sample} (Cycles; cached after the first run)")
     paths = synth.generate(sample, preset="big_man", seed=3, stills=dict(size=cfg["still_size"], layout="thesis"),
-                           video=dict(views=2, frames=cfg["frames"], scale=cfg["video_scale"], motion=cfg["motion"]),
+                           video=dict(views=2, frames=cfg["frames"], scale=cfg["video_scale"], motion=cfg["motion"],
+                                      names=list(cfg["video_views"])),
                            samples=cfg["samples"], noise_px=cfg["noise_px"])
     times["synth_s"] = round(time.perf_counter() - t0, 2)
 
