@@ -68,6 +68,7 @@ class MOCAP_PT_track(_Base, bpy.types.Panel):
         col.prop(st, "apply_to_generic")
         op_button(layout, "mocap.track", icon='ANIM')
         _missing_step(layout, "mocap.track", "Tracking")
+        layout.label(text="Assumes the torso stays still during the take", icon='INFO')
 
 
 class MOCAP_PT_export(_Base, bpy.types.Panel):
