@@ -107,7 +107,11 @@ def render_mask(scene, cam_obj, path, tmp):
     return mask
 
 
-def visible_landmarks(scene, mesh, cam, X, names, depsgraph=None, tol=0.03):
+VISIBLE_TOL_M = 0.03
+"""A landmark counts as visible when the first surface its ray hits is within this distance of it."""
+
+
+def visible_landmarks(scene, mesh, cam, X, names, depsgraph=None, tol=VISIBLE_TOL_M):
     """Landmarks seen by ``cam``: in front, inside the image, first hit of the ray is the subject
     within ``tol`` metres of the landmark (3 cm: a landmark just past a grazing silhouette, such as the
     top of the head seen from eye level, is still where a person would click it; anything behind a

@@ -95,6 +95,8 @@ def test_landmark_pixels_land_on_the_surface_point(data):
     _, truth, npz = data
     from mathutils import Vector
 
+    from mocap_addon.blender.synth_render import VISIBLE_TOL_M
+
     bvh = _bvh(npz["still_verts"], npz["faces"])
     X3 = truth["still"]["landmarks_3d"]
     offsets = np.array([[0, 0], [0.25, 0], [-0.25, 0], [0, 0.25], [0, -0.25],
@@ -108,7 +110,7 @@ def test_landmark_pixels_land_on_the_surface_point(data):
             for off in offsets:
                 o, d = cam.rays(np.array([uv]) + off)
                 hit = bvh.ray_cast(Vector(o.tolist()), Vector(d[0].tolist()))
-                if hit[0] is not None and np.linalg.norm(np.array(hit[0]) - X3[lm]) < 0.01:
+                if hit[0] is not None and np.linalg.norm(np.array(hit[0]) - X3[lm]) < VISIBLE_TOL_M:
                     err = np.linalg.norm(cam.project(np.array([hit[0]]))[0] - cam.project(np.array([X3[lm]]))[0])
                     break
             assert err is not None, (name, lm)
