@@ -3,9 +3,8 @@
 The repo root is the extension package (``__init__.py`` registers properties, operators, panels);
 tests import it under the name ``markerless_mocap`` the way Blender's extension loader would.
 """
-import importlib.util
+import importlib
 import os
-import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PKG = "markerless_mocap"
@@ -15,13 +14,10 @@ def addon():
     """The registered extension package module (imported and registered on first call)."""
     import bpy  # noqa: F401 - bpy first, so the sandboxed user resources apply
 
-    mod = sys.modules.get(PKG)
-    if mod is None:
-        spec = importlib.util.spec_from_file_location(PKG, os.path.join(ROOT, "__init__.py"),
-                                                      submodule_search_locations=[ROOT])
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[PKG] = mod
-        spec.loader.exec_module(mod)
+    from mocap_addon.blender.batch import ROOT_PACKAGE, load_root_package
+
+    assert ROOT_PACKAGE == PKG
+    mod = load_root_package()  # the same loader the batch CLI uses
     if not getattr(mod, "_test_registered", False):
         mod.register()
         mod._test_registered = True
