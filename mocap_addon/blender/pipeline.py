@@ -6,7 +6,6 @@ Every command returns an exit code and writes a report (``--report`` or ``report
 from __future__ import annotations
 
 import os
-import time
 
 import bpy
 
@@ -43,17 +42,6 @@ def check_out_path(path, exts):
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         os.makedirs(folder, exist_ok=True)
-
-
-class Timer:
-    def __init__(self):
-        self.t0 = time.perf_counter()
-        self.stages = {}
-
-    def stage(self, name):
-        now = time.perf_counter()
-        self.stages[name] = round(now - self.t0, 3)
-        self.t0 = now
 
 
 # ---------------------------------------------------------------------------- commands
