@@ -23,9 +23,13 @@ def score(build_rep: dict, track_rep: dict, truth: dict, out: str, paths: dict) 
     if est_pts and cal.get("cameras"):
         res["calibration"] = calibration_errors(est_pts, true_pts, _cams(cal["cameras"]), _cams(truth["cameras"]))
         res["calibration"]["mean_reprojection_px"] = cal.get("mean_error_px")
-    sil = build_rep.get("silhouettes") or build_rep.get("refine") or {}
-    if sil:
-        res["silhouettes"] = {k: sil[k] for k in sil if "error" in k or "iou" in k.lower()}
+    views = (build_rep.get("refine") or {}).get("views") or {}
+    fin = [v["error_final_px"] for v in views.values() if v.get("error_final_px") is not None]
+    ini = [v["error_intermediate_px"] for v in views.values() if v.get("error_intermediate_px") is not None]
+    if fin:
+        res["silhouettes"] = {"mean_error_intermediate_px": float(np.mean(ini)) if ini else None,
+                              "mean_error_final_px": float(np.mean(fin)), "worst_view_final_px": float(max(fin)),
+                              "source": sorted({v.get("source") for v in views.values()})}
     tr = track_rep.get("tracking", {})
     frames = tr.get("frames", [])
     if frames:
@@ -45,8 +49,13 @@ def score(build_rep: dict, track_rep: dict, truth: dict, out: str, paths: dict) 
     return res
 
 
-def plot_angles(series: dict, frames, path) -> str:
-    import matplotlib
+def plot_angles(series: dict, frames, path):
+    """Tracked vs true angles per arm as a PNG at ``path``; None when matplotlib is not installed
+    (Blender's own Python has no matplotlib; the project's .venv does)."""
+    try:
+        import matplotlib
+    except ImportError:
+        return None
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -66,6 +75,7 @@ def plot_angles(series: dict, frames, path) -> str:
                 ax.legend(fontsize=7)
         axes[-1, j].set_xlabel("frame")
     fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
@@ -87,7 +97,9 @@ def summary(score: dict, outputs: dict, times: dict) -> str:
                          f"{_fmt(c['camera_rotation_deg']['mean'], ' deg')} mean / {_fmt(c['camera_rotation_deg']['worst'], ' deg')} worst")
     s = score.get("silhouettes")
     if s:
-        lines.append("silhouettes: " + ", ".join(f"{k} {_fmt(v, '', 3) if isinstance(v, float) else v}" for k, v in s.items()))
+        lines.append(f"silhouettes ({'/'.join(map(str, s['source']))}): mean back-projection error "
+                     f"{_fmt(s['mean_error_intermediate_px'], ' px')} intermediate -> {_fmt(s['mean_error_final_px'], ' px')} "
+                     f"final (worst view {_fmt(s['worst_view_final_px'], ' px')})")
     t = score.get("tracking")
     if t:
         for side in ("l", "r"):
