@@ -277,9 +277,19 @@ def arm_pose(rig, side, angles, pose=None, tol=1e-12) -> np.ndarray:
             best = r
         if r.cost < 1e-18:
             break
+    x = best.x
+    # A twist parameter off by 2 pi leaves the hand (what the angles measure) almost where it was but
+    # turns each of the role's bones by 2 pi / n — a candy-wrapped arm. Bring the twists back into
+    # (-pi, pi] and polish from there, so equal angles always give the anatomical pose.
+    wrapped = x.copy()
+    wrapped[[2, 4]] = _wrap(x[[2, 4]])
+    if not np.allclose(wrapped, x):
+        r = least_squares(resid, wrapped, method="lm", xtol=tol, ftol=tol, gtol=tol, max_nfev=400)
+        if r.cost <= max(best.cost, 1e-18) * 10 or r.cost < 1e-12:
+            best, x = r, r.x
     if best.cost > 1e-8:
         raise MocapError(f"arm_pose({side!r}): could not reach {angles} (residual {np.sqrt(2 * best.cost):.2g})")
-    return apply_arm_params(rig, fr, base, best.x)
+    return apply_arm_params(rig, fr, base, x)
 
 
 def pose_from_angles(rig, angles_by_side: dict, pose=None) -> np.ndarray:

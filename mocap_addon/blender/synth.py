@@ -40,7 +40,7 @@ from ..errors import MocapError
 from ..rig import load_sample_rig
 from ..subject import PRESETS, make_subject
 
-VERSION = 3
+VERSION = 4
 """Bump when the outputs for the same parameters change (invalidates caches)."""
 
 DEFAULT_STILLS = dict(size=(720, 576), layout="thesis", n=8, fov_deg=60.0)

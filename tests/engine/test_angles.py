@@ -139,3 +139,19 @@ def test_retarget_angles_from_joint_positions():
     assert a["l"]["shoulder_rotation"][1] == pytest.approx(90)
     assert a["r"]["shoulder_elevation"][0] == pytest.approx(45) and a["r"]["shoulder_plane"][0] == pytest.approx(0)
     assert a["r"]["elbow_flexion"][0] == pytest.approx(0, abs=1e-6)
+
+
+def test_combined_motion_has_no_candy_wrapped_arms():
+    """Equal angles can be reached with a role's twist off by 2 pi (hand where it should be, each of
+    the role's two bones turned ~180 degrees): arm_pose must return the anatomical branch. Before the
+    fix, frames 105-114 of the 120-frame combined motion had upperarm01/02.L turned by ~170 degrees."""
+    from mocap_addon.angles import arm_frame
+    from mocap_addon.motions import make_motion
+    from mocap_addon.rig import load_sample_rig
+
+    rig = load_sample_rig()
+    m = make_motion(rig, "combined", frames=120)
+    bones = [b for s in ("l", "r") for b in list(arm_frame(rig, s).upper) + list(arm_frame(rig, s).fore)]
+    tr = np.trace(m.poses[:, bones], axis1=2, axis2=3)
+    worst = np.degrees(np.arccos(np.clip((tr - 1) / 2, -1, 1))).max()
+    assert worst < 150.0, worst
