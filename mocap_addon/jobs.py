@@ -505,6 +505,20 @@ def capture_from_dict(d, base_dir=".", source=None, vocabulary=LANDMARKS, check_
     return cap
 
 
+def intrinsics_to_dict(v: CaptureView) -> dict:
+    """The optional intrinsics keys of a capture view as JSON values (``focal_px``, ``focal_mm``,
+    ``sensor_width_mm``, ``principal_point``, ``dist``), only those that are set, in documented order."""
+    out = {}
+    for k in ("focal_px", "focal_mm", "sensor_width_mm"):
+        if getattr(v, k) is not None:
+            out[k] = float(getattr(v, k))
+    if v.principal_point is not None:
+        out["principal_point"] = [float(x) for x in v.principal_point]
+    if v.dist is not None:
+        out["dist"] = [float(x) for x in v.dist]
+    return out
+
+
 def capture_to_dict(capture: Capture, base_dir=".") -> dict:
     """The JSON document of ``capture`` with paths relative to ``base_dir`` (keys in the documented order)."""
     views = []
@@ -512,13 +526,7 @@ def capture_to_dict(capture: Capture, base_dir=".") -> dict:
         vd = {"name": v.name, "image": _rel(v.image, base_dir)}
         if v.mask is not None:
             vd["mask"] = _rel(v.mask, base_dir)
-        for k in ("focal_px", "focal_mm", "sensor_width_mm"):
-            if getattr(v, k) is not None:
-                vd[k] = float(getattr(v, k))
-        if v.principal_point is not None:
-            vd["principal_point"] = [float(x) for x in v.principal_point]
-        if v.dist is not None:
-            vd["dist"] = [float(x) for x in v.dist]
+        vd.update(intrinsics_to_dict(v))
         if v.landmarks:
             vd["landmarks"] = {n: [float(xy[0]), float(xy[1])] for n, xy in v.landmarks.items()}
         if v.camera is not None:

@@ -627,13 +627,7 @@ def capture_to_scene(scene, capture: jobs.Capture):
         for name, xy in cv.landmarks.items():
             set_landmark(view, name, xy)
         ex = {"landmarks": {n: [float(a), float(b)] for n, (a, b) in cv.landmarks.items()}}
-        for k in ("focal_px", "focal_mm", "sensor_width_mm"):
-            if getattr(cv, k) is not None:
-                ex[k] = float(getattr(cv, k))
-        if cv.principal_point is not None:
-            ex["principal_point"] = [float(x) for x in cv.principal_point]
-        if cv.dist is not None:
-            ex["dist"] = [float(x) for x in cv.dist]
+        ex.update(jobs.intrinsics_to_dict(cv))
         if cv.camera is not None:
             ex["camera"] = cv.camera.to_dict()
         view.extra = json.dumps(ex)
