@@ -147,6 +147,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
     from mocap_addon.anneal import AnnealOptions
     from mocap_addon.blender.gpu_render import GPUPartRenderer
     from mocap_addon.texture import TextureLearner
+    from mocap_addon.progress import drive
     from mocap_addon.tracker import TrackOptions, track
 
     if args.scale != 1.0:   # track on downscaled frames (K scales with them)
@@ -172,16 +173,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children)
     t0 = time.perf_counter()
-    gen = track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner)
-    res = None
-    while True:
-        try:
-            p = next(gen)
-        except StopIteration as stop:
-            res = stop.value
-            break
-        if args.verbose:
-            log("  " + p.message)
+    res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
+                (lambda p: log("  " + p.message)) if args.verbose else None)
     wall = time.perf_counter() - t0
     fr = res.frames
     n_ev = np.array([f.n_evals for f in fr])

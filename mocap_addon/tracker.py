@@ -302,8 +302,6 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
 
 def run(gen):
     """Drive a :func:`track` generator to the end; returns its :class:`TrackResult`."""
-    try:
-        while True:
-            next(gen)
-    except StopIteration as stop:
-        return stop.value
+    from .progress import drive
+
+    return drive(gen)

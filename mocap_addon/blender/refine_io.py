@@ -19,6 +19,7 @@ import bpy
 import numpy as np
 
 from ..errors import MocapError
+from ..progress import drive
 from .. import refine as RF, segment, silhouette as S
 
 COLLECTION = "Mocap"
@@ -213,15 +214,11 @@ def refine_in_scene(scene=None, source=None, rounds=None, output_dir=None, param
     cams = [c for _, c in views]
     curves = sils                     # ImageSilhouette: its confident flags are used by the matching
     before = RF.silhouette_errors(rig.verts, rig.faces, cams, curves)
-    gen = RF.refine_steps(rig, cams, curves, params)
-    while True:
-        try:
-            p = next(gen)
-        except StopIteration as stop:
-            res = stop.value
-            break
+    def report_step(p):
         if progress and p["iteration"] % 50 == 0:
             progress(f"refine round {p['round']} iteration {p['iteration']}: mean {p['mean_px']:.2f} px")
+
+    res = drive(RF.refine_steps(rig, cams, curves, params), report_step)
     base = arm.name[:-len("_intermediate")] if arm.name.endswith("_intermediate") else arm.name
     name = f"{base}_subject"
     _remove_previous(scene, name)

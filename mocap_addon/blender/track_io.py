@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from ..errors import MocapError
+from ..progress import drive
 from ..joints import ArmDofs, JointConfig
 from ..jobs import image_size
 from ..tracker import TrackOptions, track
@@ -391,13 +392,6 @@ def track_in_scene(scene, take, method=None, frame_range=None, apply_to_generic=
             write_results(generic, inputs.rig, frs, inputs.sides)
 
     t0 = time.perf_counter()
-    gen = run(inputs, renderer=renderer, keyer=keyer)
-    while True:
-        try:
-            p = next(gen)
-        except StopIteration as stop:
-            result = stop.value
-            break
-        if progress:
-            progress(f"[{p.index + 1}/{len(inputs.frames)}] {p.message}")
+    result = drive(run(inputs, renderer=renderer, keyer=keyer),
+                   (lambda p: progress(f"[{p.index + 1}/{len(inputs.frames)}] {p.message}")) if progress else None)
     return report(inputs, result, time.perf_counter() - t0)
