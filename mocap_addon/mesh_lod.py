@@ -19,7 +19,8 @@ def cluster_faces(verts, faces, dominant, cell, vertex_parts=None, keep_parts=()
     verts : (V, 3) float rest positions (metres).
     faces : (F, 3) int triangles.
     dominant : (V,) int dominant bone per vertex (clusters never mix bones).
-    cell : float grid cell size (metres); <= 0 returns ``faces`` unchanged.
+    cell : float or (V,) float grid cell size (metres), per vertex when an array (e.g. coarser on the
+        hands); a vertex with cell <= 0 stays at full detail; a scalar <= 0 returns ``faces`` unchanged.
     vertex_parts : (V,) int part per vertex, with ``keep_parts`` (part ids) kept at full detail.
 
     Returns
@@ -28,12 +29,18 @@ def cluster_faces(verts, faces, dominant, cell, vertex_parts=None, keep_parts=()
         nearest its centroid).
     """
     faces = np.asarray(faces, dtype=np.int64)
-    if cell <= 0:
-        return faces
     verts = np.asarray(verts, float)
     V = len(verts)
-    key = np.floor(verts / cell).astype(np.int64)
+    cell = np.broadcast_to(np.asarray(cell, float), (V,))
+    if not np.any(cell > 0):
+        return faces
+    safe = np.where(cell > 0, cell, 1.0)
+    key = np.floor(verts / safe[:, None]).astype(np.int64)
     keep = np.zeros(V, bool) if vertex_parts is None else np.isin(vertex_parts, list(keep_parts))
+    keep |= cell <= 0
+    # clusters never mix cell sizes (a hand cell and an arm cell with the same index are different)
+    _, cell_id = np.unique(cell, return_inverse=True)
+    key = np.c_[key, cell_id.ravel()]
     # kept vertices get a unique key of their own
     ids = np.c_[key, np.asarray(dominant, np.int64), np.where(keep, np.arange(V), -1)]
     _, inv = np.unique(ids, axis=0, return_inverse=True)

@@ -39,6 +39,9 @@ EMPTY_Z = 1e30
 ALIGN = 8
 BLOCK = 16
 PAD = 2
+DIRECT_READ_PX = 256 * 256
+"""Passes up to this many framebuffer pixels are read back whole and summed on the CPU (no GPU
+reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
 
 
 def _face_labels(vertex_parts, faces):
@@ -108,9 +111,9 @@ class GPUPartRenderer:
         See :func:`mocap_addon.criterion.combine`.
     max_batch : int
         Hypotheses per GPU pass (larger batches are split).
-    lod_cell : float
-        Vertex-clustering cell (metres) of the rendered triangles (``mesh_lod.cluster_faces``); 0 renders
-        ``rig.faces`` unchanged. 0.01 leaves arms and torso almost intact and thins the sub-pixel
+    lod_cell : float or (V,) float
+        Vertex-clustering cell (metres) of the rendered triangles (``mesh_lod.cluster_faces``), per
+        vertex when an array (e.g. coarser on the hands); 0 renders ``rig.faces`` unchanged. 0.01 leaves arms and torso almost intact and thins the sub-pixel
         finger triangles that dominate the arm's cost (3,190 -> 739 hand triangles on the sample rig).
     occluder_cell : float
         Optional coarser cell for the moving triangles that occlude but are not scored during a part
@@ -146,7 +149,7 @@ class GPUPartRenderer:
         vparts = rig.vertex_parts()
         fine = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
         coarse = (cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), occluder_cell, vparts)
-                  if occluder_cell > max(lod_cell, 0.0) else np.zeros((0, 3), np.int64))
+                  if occluder_cell > max(np.max(lod_cell), 0.0) else np.zeros((0, 3), np.int64))
         self.faces = np.concatenate([fine, coarse])
         """(F, 3) int64 triangles the renderer knows: ``rig.faces`` decimated at ``lod_cell`` (the image),
         then at ``occluder_cell`` (moving occluders during a part search); learn textures on these."""
@@ -340,7 +343,9 @@ class GPUPartRenderer:
             else:
                 shader.uniform_sampler(k, v)
         gpu.state.face_culling_set(self.cull)
+        gpu.state.clip_distances_set(4)
         batch.draw_instanced(shader, instance_start=0, instance_count=K)
+        gpu.state.clip_distances_set(0)
         gpu.state.face_culling_set("NONE")
 
     def _render_static(self, S0, faces_sel, key, view, roi):
@@ -568,6 +573,12 @@ class GPUPartRenderer:
                 self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
                            {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"]})
             gpu.state.depth_test_set("NONE")
+        if FW * FH <= DIRECT_READ_PX:
+            # small pass (a few hypotheses): reading the tiles back costs less than the reduction
+            # shader's extra flush; sum them on the CPU
+            full = t.read(0, FW, FH)  # (FH, FW, 4)
+            sums = full.reshape(nrows, th, ncols, tw, 4).sum(axis=(1, 3), dtype=np.float64).reshape(-1, 4)[:n_tiles]
+            return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
         rtw, rth = tw // BLOCK, th // BLOCK
         RW, RH = ncols * rtw, nrows * rth
         r = self._pass_target("reduce", RW, RH)

@@ -101,6 +101,12 @@ void main()
   vec2 s = roi_size / fb_size;
   c.xy = c.xy * s + c.w * (s - 1.0 + 2.0 * sh.xy / fb_size);
   gl_Position = c;
+  /* clip to the tile rectangle (framebuffer px): triangles outside it are dropped before setup */
+  vec2 fbw = (c.xy + c.w) * 0.5 * fb_size;  /* framebuffer px times c.w */
+  gl_ClipDistance[0] = fbw.x - rect.x * c.w;
+  gl_ClipDistance[1] = fbw.y - rect.y * c.w;
+  gl_ClipDistance[2] = rect.z * c.w - fbw.x;
+  gl_ClipDistance[3] = rect.w * c.w - fbw.y;
   v_uvt = uvt;
   v_fcol = fcol;
   v_z = c.w;
