@@ -55,7 +55,7 @@ def calibrated_cameras(rig, stills, video_names, sigma=1.0, seed=0, log=print):
         lm = {n: uv[i] for i, n in enumerate(names) if vis[i] and c.in_image(uv[i:i + 1])[0]}
         views.append(View(name=c.name, landmarks=lm, size=c.size, focal_px=float(c.K[0, 0])))
     model = dict(zip(names, rig.landmark_positions(names)))
-    res = calibrate(views, model, subject_height_m=rig.height())
+    res = calibrate(views, model, subject_height_m=rig.height(), bundle=True)  # as build-model does
     # register the model to the reconstruction (what build-model's warp does): similarity from the
     # reconstructed landmarks to the model's landmarks in its still pose
     common = [n for n in names if n in res.points]
@@ -171,7 +171,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
     opt = TrackOptions(search=AnnealOptions(method=method, max_evals=evals, seed=args.seed,
                                             speculative=args.speculative, **extra),
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
-                       step_scale=args.step_scale, score_children=args.score_children)
+                       step_scale=args.step_scale, score_children=args.score_children,
+                       twist_in_forearm=args.twist_in_forearm)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
@@ -191,12 +192,15 @@ def main(argv=None):
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--samples", type=int, default=6)
     ap.add_argument("--methods", default="sa,nm,cmaes")
+    ap.add_argument("--views", default="cam1,cam6", help="the two tracking cameras of the thesis layout")
     ap.add_argument("--evals", default="sa:60,nm:60,cmaes:60", help="per-part budget, e.g. sa:60,nm:40")
     ap.add_argument("--one-view", default="best", help="method for the 1-view run ('best', a method, or 'none')")
     ap.add_argument("--texture-every", type=int, default=1)
     ap.add_argument("--speculative", action="store_true")
     ap.add_argument("--score-children", action="store_true",
                     help="the upper-arm search also scores the forearm and hand (they show its twist)")
+    ap.add_argument("--twist-in-forearm", action="store_true",
+                    help="the forearm search re-searches the shoulder twist too (TrackOptions.twist_in_forearm)")
     ap.add_argument("--step-scale", type=float, default=1.0, help="multiplies the initial simplex steps")
     ap.add_argument("--polish", type=int, default=0, help="joint 5-DOF polish evaluations per arm and frame")
     ap.add_argument("--sa", default="t_scale=0.15,n_temps=2,iters_per_temp=8",
@@ -205,6 +209,8 @@ def main(argv=None):
                     help="renderer occlusion penalty (intensity units for a fully hidden part)")
     ap.add_argument("--scale", type=float, default=1.0, help="track on frames downscaled by this factor")
     ap.add_argument("--no-predict", action="store_true")
+    ap.add_argument("--true-cameras", action="store_true",
+                    help="diagnostic: track through the true cameras instead of the calibrated ones")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--json", help="write the figures here")
@@ -215,12 +221,16 @@ def main(argv=None):
     from mocap_addon.skeleton import identity_pose
 
     w, h = (int(x) for x in args.size.split("x"))
-    fx = footage(n_frames=120, size=(w, h), samples=args.samples, log=log, need=args.frames)
+    fx = footage(n_frames=120, size=(w, h), samples=args.samples, log=log, need=args.frames,
+                 views=tuple(args.views.split(",")))
     rig = fx["rig"]
     n = min(args.frames, len(fx["frames"]))
     args.frames = n
     truth = fx["poses"][:n]
     cams, cal = calibrated_cameras(rig, fx["stills"], [c.name for c in fx["video"]], log=log)
+    if args.true_cameras:  # diagnostic only: separates tracker error from calibration error
+        log("DIAGNOSTIC: tracking through the TRUE video cameras (not the bar's configuration)")
+        cams = list(fx["video"])
     budgets = dict(kv.split(":") for kv in args.evals.split(","))
     results = {}
     for nv in ((2, 1) if args.one_view != "none" else (2,)):

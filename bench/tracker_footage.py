@@ -3,7 +3,7 @@
 The subject (the sample MakeHuman body with S's procedural clothing: checkered sleeves with a
 stripe so twist is visible) performs S's ``combined`` arm motion (elbow 0-140 deg, shoulder
 elevation/rotation, forearm twist +-80 deg, a forearm crossing in front of the other) in front of a
-cluttered background with moving props, filmed by two of the thesis's six cameras, rendered with
+cluttered background with moving props, filmed by two of the thesis's six cameras (:data:`DEFAULT_VIEWS`), rendered with
 Cycles.  Frames are cached under ``artifacts/tracker_bench/<key>/`` with ``truth.npz`` (poses,
 angles, true cameras) so a rerun does not re-render.
 
@@ -20,8 +20,14 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+DEFAULT_VIEWS = ("cam1", "cam6")
+"""The bench's tracking pair: the thesis layout's frontal and front-right cameras (36 deg apart), which
+see both arms (the generator's default pair, back cam3 + side cam5, hides the left forearm behind the
+torso whenever it flexes forwards; ``--views cam3,cam5`` tracks that case)."""
+
+
 def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined", out_dir=None, log=print,
-            need=None):
+            need=None, views=DEFAULT_VIEWS):
     """Render (or load cached) footage.
 
     Returns
@@ -41,13 +47,16 @@ def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined",
     from mocap_addon.motions import make_motion
     from mocap_addon.rig import load_sample_rig
 
-    key = f"{motion}_{n_frames}f_{size[0]}x{size[1]}_s{samples}_seed{seed}"
+    from mocap_addon.blender.synth import VERSION
+
+    # the generator's version is in the key: a fix to the motions or the scene re-renders the footage
+    key = f"{motion}_{n_frames}f_{size[0]}x{size[1]}_s{samples}_seed{seed}_{'-'.join(views)}_v{VERSION}"
     out = out_dir or os.path.join(ROOT, "artifacts", "tracker_bench", key)
     rig = load_sample_rig()
     mo = make_motion(rig, motion, frames=n_frames, frame_start=1)
     stills = thesis_layout(size=size, subject_height=rig.height(), seed=seed, center=[0, 0, rig.height() * 0.62],
                            fill=(0.6, 0.8))
-    video = video_cameras(stills)
+    video = video_cameras(stills, list(views))
     pattern = {c.name: os.path.join(out, c.name, "frame_%04d.png") for c in video}
     need = n_frames if need is None else min(need, n_frames)
     done = all(os.path.exists(p % f) for p in pattern.values() for f in range(1, need + 1))

@@ -48,6 +48,9 @@ class TrackOptions:
     score_children : bool, the upper-arm search also scores the forearm and hand riding along
         (they carry the upper arm's twist); the thesis scores the searched part only.
     hand_in_forearm : bool, the forearm search scores the hand too (it shows the forearm twist).
+    twist_in_forearm : bool, beyond the thesis: the forearm search also re-searches the shoulder twist
+        (axial rotation of the upper arm), which is nearly invisible on the upper arm itself (a
+        cylinder) but turns the plane the forearm bends in; the upper arm rides along.
     step_scale : float, multiplies the initial simplex steps (``dofs.steps``).
     polish_evals : int, beyond the thesis: after the hierarchical stages, a joint Nelder-Mead over all
         free DOFs of each arm (half steps, this many evaluations, scoring upper arm + forearm + hand),
@@ -63,6 +66,7 @@ class TrackOptions:
     predict: bool = True
     score_children: bool = False
     hand_in_forearm: bool = True
+    twist_in_forearm: bool = False
     step_scale: float = 1.0
     torso_check: bool = True
     torso_check_every: int = 5
@@ -73,7 +77,8 @@ class TrackOptions:
     @classmethod
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
-        known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "step_scale",
+        known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
+                 "step_scale",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -139,8 +144,23 @@ class TrackResult:
     prepose: object = None
 
 
+def _stages(opt):
+    """Hierarchical stages (part, DOF indices): :data:`mocap_addon.joints.STAGES`, with the shoulder
+    twist searched again with the forearm when ``opt.twist_in_forearm``."""
+    if not opt.twist_in_forearm:
+        return STAGES
+    return tuple((part, tuple(sorted(set(idx) | {2})) if part == "forearm" else idx) for part, idx in STAGES)
+
+
 def _part_id(name):
     return PARTS.index(name)
+
+
+def _depth_maps(renderer, pose, root_offset):
+    """The renderer's z-buffers for texture learning's visibility test when it has them (the GPU
+    renderer draws them in a few ms), else None (texture learning rasterises on the CPU)."""
+    fn = getattr(renderer, "depth_maps", None)
+    return fn(pose, root_offset=root_offset) if fn is not None else None
 
 
 class _Objective:
@@ -203,7 +223,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         t0 = time.perf_counter()
         renderer.set_frame(images)
         if textures is not None and index == 0:
-            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, force=True)
+            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, force=True,
+                            depth=_depth_maps(renderer, pose, root_offset))
             renderer.set_textures(textures.textures)
         # constant-velocity prediction in parameter space
         start = {s: params[s].copy() for s in arms}
@@ -216,7 +237,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         crit, err, vis = {}, {}, {}
         n_evals = n_calls = 0
         fw = []
-        for level, (stage, idx) in enumerate(STAGES):
+        for level, (stage, idx) in enumerate(_stages(opt)):
             # siblings of this level, least occluded first (7.6)
             sides = list(arms)
             part_ids = [_part_id(f"{stage}_{s}") for s in sides]
@@ -232,7 +253,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 a = arms[s]
                 free = opt.dofs.free(idx)
                 part = f"{stage}_{s}"
-                bones = a.upper if stage == "upper_arm" else a.fore
+                # the searched DOFs' bones: the forearm stage moves the upper arm too when it owns the
+                # shoulder twist (DOF 2)
+                bones = a.upper if (stage == "upper_arm" or 2 in idx) else a.fore
                 masks = [_part_id(part)]
                 if stage == "upper_arm" and opt.score_children:
                     masks += [_part_id(f"forearm_{s}"), _part_id(f"hand_{s}")]
@@ -284,7 +307,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                     fw.append(f"frame {frame}: the criterion over the torso rose from {torso0:.1f} to "
                               f"{torso:.1f}; the tracker assumes a static torso (did the subject move?)")
         if textures is not None and index > 0 and textures.due(frame):
-            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images)
+            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images,
+                            depth=_depth_maps(renderer, pose, root_offset))
             renderer.set_textures(textures.textures)
         fr = FrameResult(frame=int(frame), pose=pose.copy(), params={s: v.copy() for s, v in params.items()},
                          criterion=crit, error=err, visibility=vis,

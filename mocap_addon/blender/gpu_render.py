@@ -192,9 +192,14 @@ class GPUPartRenderer:
 
         F = self.n_faces
         src = np.full(F, -1) if ts is None else ts.sources(view)
-        key = np.stack([self.faces.ravel(), np.repeat(src, 3), np.repeat(self.face_label, 3)], axis=1)
-        uniq, inv = np.unique(key, axis=0, return_inverse=True)
-        vid, vsrc, vlab = uniq.T
+        # one int64 key per corner (mesh vertex, texture source, label); 1-D unique is ~10x faster
+        n_src = len(self.cameras) + 1
+        n_lab = int(self.face_label.max()) + 1
+        key = (self.faces.ravel().astype(np.int64) * n_src + np.repeat(src + 1, 3)) * n_lab + np.repeat(self.face_label, 3)
+        uniq, inv = np.unique(key, return_inverse=True)
+        vlab = uniq % n_lab
+        vsrc = (uniq // n_lab) % n_src - 1
+        vid = uniq // (n_lab * n_src)
         n = len(uniq)
         uvt = np.full((n, 2), -1.0, np.float32)
         fcol = np.full((n, 3), 0.5, np.float32)
@@ -389,6 +394,17 @@ class GPUPartRenderer:
         depth = np.where(zl[..., 0] >= EMPTY_Z * 0.5, np.inf, zl[..., 0]).astype(np.float32)
         return img, np.rint(zl[..., 1]).astype(np.int16), depth
 
+    def depth_maps(self, pose, root_offset=None) -> list:
+        """Full-frame z-buffers of the whole puppet at ``pose``, one (H, W) float32 per camera (camera z
+        in metres, inf = background): the visibility test of texture learning, on the GPU."""
+        S0 = skinning_matrices(self.rig, pose, root_offset)
+        out = []
+        for v, cam in enumerate(self.cameras):
+            t = self._render_static(S0, self._fine, "all", v, (0, 0) + tuple(cam.size))
+            z = t.read(0)[::-1, :, 0]
+            out.append(np.where(z >= EMPTY_Z * 0.5, np.inf, z).astype(np.float32))
+        return out
+
     def part_faces(self, part) -> np.ndarray:
         """Indices of the image-LOD triangles of body part ``part`` (id into ``rig.PARTS``)."""
         return np.flatnonzero((self.face_label == part) & (self.face_lod == 0))
@@ -486,28 +502,28 @@ class GPUPartRenderer:
     def _windows(self, S):
         """Per hypothesis and view image windows (K, nV, 4) int (x0, y0, x1, y1), clipped to the ROI."""
         P = self._part
-        K = len(S)
+        K, nV = len(S), len(self.cameras)
         boxes = P["boxes"]
         if len(boxes) == 0:
-            return np.zeros((K, len(self.cameras), 4), np.int64)
+            return np.zeros((K, nV, 4), np.int64)
         Sb = S[:, P["box_bones"]]  # (K, nb, 4, 4)
         X = np.einsum("kbij,bcj->kbci", Sb[:, :, :3, :3], boxes) + Sb[:, :, None, :3, 3]
-        X = X.reshape(-1, 3)
-        out = np.zeros((K, len(self.cameras), 4), np.int64)
-        for v, cam in enumerate(self.cameras):
-            x0, y0, x1, y1 = P["views"][v]["roi"]
-            uv, z = cam.project(X, with_depth=True)
-            uv = uv.reshape(K, -1, 2)
-            bad = np.any((z <= self.near).reshape(K, -1), axis=1)
-            lo = np.floor(np.nan_to_num(uv.min(axis=1), nan=x0)) - 1
-            hi = np.ceil(np.nan_to_num(uv.max(axis=1), nan=x1)) + 2
-            lo[bad] = (x0, y0)
-            hi[bad] = (x1, y1)
-            out[:, v, 0] = np.clip(lo[:, 0], x0, x1)
-            out[:, v, 1] = np.clip(lo[:, 1], y0, y1)
-            out[:, v, 2] = np.clip(hi[:, 0], x0, x1)
-            out[:, v, 3] = np.clip(hi[:, 1], y0, y1)
-        return out
+        X = X.reshape(K, -1, 3)
+        # all views at once: (nV, 3, 4) projection matrices K [R | t] (ideal pinhole, as rendered)
+        Pm = P.get("proj")
+        if Pm is None:
+            Pm = P["proj"] = np.stack([c.K @ np.c_[c.R, c.t] for c in self.cameras])
+        h = np.einsum("vij,knj->kvni", Pm[:, :, :3], X) + Pm[None, :, None, :, 3]  # (K, nV, n, 3)
+        z = h[..., 2]
+        roi = np.array([v["roi"] for v in P["views"]], np.float64)  # (nV, 4)
+        bad = np.any(z <= self.near, axis=2)  # (K, nV): a corner behind the camera -> whole ROI
+        uv = h[..., :2] / np.where(z > self.near, z, 1.0)[..., None]
+        lo = np.floor(uv.min(axis=2)) - 1
+        hi = np.ceil(uv.max(axis=2)) + 2
+        out = np.concatenate([lo, hi], axis=2)
+        out = np.where(bad[..., None], roi[None], out)
+        out = np.clip(out, roi[None, :, [0, 1, 0, 1]], roi[None, :, [2, 3, 2, 3]])
+        return out.astype(np.int64)
 
     def evaluate(self, poses) -> EvalResult:
         """Criterion of ``K`` hypotheses ((K, B, 3, 3) or (B, 3, 3)); one GPU pass per ``max_batch``."""

@@ -124,6 +124,32 @@ def test_depth_order_arm_in_front_of_arm(rig):
     assert V_l > 0.95 and V_r < 0.5, (V_l, V_r)
 
 
+def test_gpu_depth_maps_give_the_same_texture_visibility(rig):
+    """Texture learning's visibility test on the renderer's z-buffers (what the tracker uses) agrees
+    with the numpy z-buffer: same depths, and the same triangles usable as texture sources."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+    from mocap_addon.texture import learn_textures
+
+    size = (200, 150)
+    cams = [_cam([0.8, -3.0, 1.35], [0.0, 0.0, 1.1], size, 240.0, "front"),
+            _cam([3.0, -0.4, 1.35], [0.0, -0.4, 1.3], size, 260.0, "side")]
+    pose = _arm_forward(rig, identity_pose(rig), "L")
+    r = GPUPartRenderer(rig, cams, rigid=True)
+    V = skin(rig, pose, rigid=True)
+    gpu_z = r.depth_maps(pose)
+    imgs = [np.full((size[1], size[0], 3), 128, np.uint8)] * 2
+    t_cpu = learn_textures(cams, imgs, V, r.faces)
+    t_gpu = learn_textures(cams, imgs, V, r.faces, depth=gpu_z)
+    for c, cam in enumerate(cams):
+        uv, z = cam.project(V, with_depth=True)
+        d_ref = rasterize(uv, z, r.faces, size, face_subset=r.face_lod == 0)[0]
+        fin = np.isfinite(d_ref) & np.isfinite(gpu_z[c])
+        assert np.mean(np.isfinite(d_ref) == np.isfinite(gpu_z[c])) > 0.99
+        assert np.median(np.abs(gpu_z[c][fin] - d_ref[fin])) < 1e-3
+        assert t_cpu.face_visible[c].sum() > 1000
+        assert np.mean(t_cpu.face_visible[c] == t_gpu.face_visible[c]) > 0.99
+
+
 @pytest.mark.parametrize("occluder_cell", [0.0, 0.03])
 def test_batched_single_and_faithful_agree(rig, occluder_cell):
     """The fast path (static body once, part tiles, GPU reduction) computes the thesis's criterion:

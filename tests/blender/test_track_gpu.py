@@ -16,7 +16,7 @@ sys.path[:0] = [os.path.join(ROOT, "bench")]
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
     from tracker_footage import footage
-    return footage(n_frames=32, size=(160, 120), samples=4, motion="elbow_flexion",
+    return footage(n_frames=32, size=(160, 120), samples=4, motion="elbow_flexion", views=("cam3", "cam5"),
                    out_dir=os.path.join(ROOT, "artifacts", "tracker_test_clip"), log=lambda m: None)
 
 

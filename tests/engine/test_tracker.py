@@ -103,3 +103,18 @@ def test_options_from_dict():
     assert o.arms == ("l",) and o.search.method == "cmaes" and o.search.max_evals == 99 and not o.predict
     with pytest.raises(MocapError, match="speed"):
         TrackOptions.from_dict({"speed": 1})
+
+
+def test_twist_in_forearm_searches_the_shoulder_twist_with_the_forearm(setup, sample_rig):
+    """With ``twist_in_forearm`` the forearm stage owns the shoulder twist too, so its search moves the
+    whole arm: both stages begin on the upper-arm bones (the thesis's stages: upper arm, then forearm)."""
+    cams, arms, P, poses, start = setup
+    o = TrackOptions.from_dict({"twist_in_forearm": True})
+    from mocap_addon.tracker import _stages
+    assert dict(_stages(o))["forearm"] == (2, 3, 4) and dict(_stages(TrackOptions()))["forearm"] == (3, 4)
+    r = MockRenderer(sample_rig, cams, poses)
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=120, seed=1), twist_in_forearm=True,
+                       torso_check=False, arms=("l",))
+    run(track(r, sample_rig, frame_images(cams, 1), start, opt))
+    begins = [e for e in r.log if e[0] == "begin"]
+    assert [b[1] for b in begins] == [tuple(arms["l"].upper), tuple(arms["l"].upper)]
