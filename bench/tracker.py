@@ -172,7 +172,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
                                             speculative=args.speculative, **extra),
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
-                       twist_in_forearm=args.twist_in_forearm)
+                       twist_in_forearm=args.twist_in_forearm, scan=args.scan)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
@@ -192,13 +192,14 @@ def main(argv=None):
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--samples", type=int, default=6)
     ap.add_argument("--methods", default="sa,nm,cmaes")
-    ap.add_argument("--views", default="cam1,cam6", help="the two tracking cameras of the thesis layout")
+    ap.add_argument("--views", default="cam2,cam6", help="the two tracking cameras of the thesis layout")
     ap.add_argument("--evals", default="sa:60,nm:60,cmaes:60", help="per-part budget, e.g. sa:60,nm:40")
     ap.add_argument("--one-view", default="best", help="method for the 1-view run ('best', a method, or 'none')")
     ap.add_argument("--texture-every", type=int, default=1)
     ap.add_argument("--speculative", action="store_true")
     ap.add_argument("--score-children", action="store_true",
                     help="the upper-arm search also scores the forearm and hand (they show its twist)")
+    ap.add_argument("--scan", action="store_true", help="coarse start grid before each forearm search (TrackOptions.scan)")
     ap.add_argument("--twist-in-forearm", action="store_true",
                     help="the forearm search re-searches the shoulder twist too (TrackOptions.twist_in_forearm)")
     ap.add_argument("--step-scale", type=float, default=1.0, help="multiplies the initial simplex steps")

@@ -20,10 +20,11 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-DEFAULT_VIEWS = ("cam1", "cam6")
-"""The bench's tracking pair: the thesis layout's frontal and front-right cameras (36 deg apart), which
-see both arms (the generator's default pair, back cam3 + side cam5, hides the left forearm behind the
-torso whenever it flexes forwards; ``--views cam3,cam5`` tracks that case)."""
+DEFAULT_VIEWS = ("cam2", "cam6")
+"""The bench's tracking pair: the thesis layout's left-side and front-right cameras (125 deg apart), so
+each arm has a view that sees it. The generator's default pair (back cam3 + right side cam5) hides the
+left forearm behind the torso whenever it flexes forwards (``--views cam3,cam5`` tracks that case); a
+frontal pair (cam1 + cam6) sees forward flexion end-on in both views."""
 
 
 def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined", out_dir=None, log=print,

@@ -51,6 +51,11 @@ class TrackOptions:
     twist_in_forearm : bool, beyond the thesis: the forearm search also re-searches the shoulder twist
         (axial rotation of the upper arm), which is nearly invisible on the upper arm itself (a
         cylinder) but turns the plane the forearm bends in; the upper arm rides along.
+    scan : bool, beyond the thesis (off by default: no measured gain yet on bench/tracker.py): before
+        each forearm search, one batched renderer pass scores a coarse grid around the start
+        (:data:`SCAN_GRID_DEG`: elbow +-15 deg x forearm twist +-40 deg) and the search starts from its
+        best point when that is clearly better (:data:`SCAN_MARGIN`), against fast twists between
+        frames or a twist that drifted.
     step_scale : float, multiplies the initial simplex steps (``dofs.steps``).
     polish_evals : int, beyond the thesis: after the hierarchical stages, a joint Nelder-Mead over all
         free DOFs of each arm (half steps, this many evaluations, scoring upper arm + forearm + hand),
@@ -67,6 +72,7 @@ class TrackOptions:
     score_children: bool = False
     hand_in_forearm: bool = True
     twist_in_forearm: bool = False
+    scan: bool = False
     step_scale: float = 1.0
     torso_check: bool = True
     torso_check_every: int = 5
@@ -78,7 +84,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "step_scale",
+                 "scan", "step_scale",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -142,6 +148,33 @@ class TrackResult:
     warnings: list
     cancelled: bool = False
     prepose: object = None
+
+
+SCAN_GRID_DEG = {"forearm": {3: (-15.0, 0.0, 15.0), 4: (-40.0, -20.0, 0.0, 20.0, 40.0)}}
+"""Coarse start grids per stage (DOF index -> offsets in degrees from the frame's start), scored in
+one batched pass when ``TrackOptions.scan`` (25 and 45 hypotheses)."""
+
+
+SCAN_MARGIN = 0.95
+"""A grid point replaces the start only when its criterion is below this fraction of the start's."""
+
+
+def _scan_start(obj, x0, free, stage, lower, upper):
+    """Best point of the stage's coarse grid around ``x0`` (the free DOFs' values), or ``x0`` itself.
+
+    Returns (x, n_evaluated)."""
+    grid = SCAN_GRID_DEG.get(stage, {})
+    axes = [np.radians(grid.get(i, (0.0,))) for i in free]
+    if all(len(a) == 1 for a in axes):
+        return x0, 0
+    offs = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(free))
+    X = np.clip(x0[None] + offs, lower, upper)
+    X = np.unique(X, axis=0)
+    E = obj(X)
+    i = int(np.argmin(E))
+    j = int(np.argmin(np.abs(X - x0).sum(axis=1)))  # the start itself (offset 0)
+    # hysteresis: leave the start only for a clearly better point (the criterion's noise floor)
+    return (X[i] if E[i] < SCAN_MARGIN * E[j] else X[j]), len(X)
 
 
 def _stages(opt):
@@ -266,7 +299,12 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 if free:
                     so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
                                           + (s == "r")})
-                    res = minimize(obj, cur[s][list(free)], a.step[list(free)] * opt.step_scale,
+                    x0 = cur[s][list(free)]
+                    if opt.scan:
+                        x0, n_scan = _scan_start(obj, x0, free, stage, a.lower[list(free)], a.upper_bounds[list(free)])
+                        n_evals += n_scan
+                        n_calls += int(n_scan > 0)
+                    res = minimize(obj, x0, a.step[list(free)] * opt.step_scale,
                                    a.lower[list(free)], a.upper_bounds[list(free)], so)
                     cur[s][list(free)] = res.x
                     n_evals += res.n_evals

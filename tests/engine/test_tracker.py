@@ -118,3 +118,24 @@ def test_twist_in_forearm_searches_the_shoulder_twist_with_the_forearm(setup, sa
     run(track(r, sample_rig, frame_images(cams, 1), start, opt))
     begins = [e for e in r.log if e[0] == "begin"]
     assert [b[1] for b in begins] == [tuple(arms["l"].upper), tuple(arms["l"].upper)]
+
+
+def test_scan_start_jumps_only_to_a_clearly_better_grid_point():
+    from mocap_addon.tracker import _scan_start
+
+    calls = []
+
+    def obj(X):  # minimum at twist +40 deg (DOF 4), the elbow (DOF 3) does not matter
+        calls.append(len(X))
+        return 5.0 + (np.degrees(X[:, 1]) - 40.0) ** 2 / 100.0
+
+    x0 = np.radians([60.0, 0.0])
+    lo, hi = np.radians([0.0, -110.0]), np.radians([150.0, 110.0])
+    x, n = _scan_start(obj, x0, (3, 4), "forearm", lo, hi)
+    assert calls == [15] and n == 15            # 3 elbow x 5 twist offsets, one batched call
+    assert np.isclose(np.degrees(x[1]), 40.0)
+    # a flat criterion (within the margin): stay at the start
+    x, _ = _scan_start(lambda X: 5.0 + 0.01 * np.abs(X[:, 1]), x0, (3, 4), "forearm", lo, hi)
+    assert np.allclose(x, x0)
+    # stages without a grid cost nothing
+    assert _scan_start(obj, x0[:1], (0,), "upper_arm", lo[:1], hi[:1])[1] == 0
