@@ -52,6 +52,13 @@ def _face_labels(vertex_parts, faces):
     return lab
 
 
+def _tile_sums(img, nrows, th, ncols, tw):
+    """(nrows * ncols, 4) float64 sums of the ``th x tw`` tiles of ``img`` ((nrows th, ncols tw, 4)), tile
+    order row-major. Summing one axis at a time is ~6x faster than numpy's two-axis reduction."""
+    t = img.astype(np.float64).reshape(nrows, th, ncols, tw, 4)
+    return t.sum(axis=1).sum(axis=2).reshape(-1, 4)
+
+
 def _top4(weights):
     """Indices and normalised weights of the 4 strongest bones: ((V, 4) float32, (V, 4) float32)."""
     W = np.asarray(weights, dtype=np.float64)
@@ -593,7 +600,7 @@ class GPUPartRenderer:
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction
             # shader's extra flush; sum them on the CPU
             full = t.read(0, FW, FH)  # (FH, FW, 4)
-            sums = full.reshape(nrows, th, ncols, tw, 4).sum(axis=(1, 3), dtype=np.float64).reshape(-1, 4)[:n_tiles]
+            sums = _tile_sums(full, nrows, th, ncols, tw)[:n_tiles]
             return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
         rtw, rth = tw // BLOCK, th // BLOCK
         RW, RH = ncols * rtw, nrows * rth
@@ -607,7 +614,7 @@ class GPUPartRenderer:
             rs.uniform_int("block", BLOCK)
             self._quad.draw(rs)
         red = r.read(0, RW, RH)  # (RH, RW, 4)
-        sums = red.reshape(nrows, rth, ncols, rtw, 4).sum(axis=(1, 3), dtype=np.float64).reshape(-1, 4)[:n_tiles]
+        sums = _tile_sums(red, nrows, rth, ncols, rtw)[:n_tiles]
         return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
 
     # ------------------------------------------------------------------ thesis-faithful baseline
