@@ -196,6 +196,7 @@ def main(argv=None):
     ap.add_argument("--evals", default="sa:60,nm:60,cmaes:60", help="per-part budget, e.g. sa:60,nm:40")
     ap.add_argument("--one-view", default="best", help="method for the 1-view run ('best', a method, or 'none')")
     ap.add_argument("--texture-every", type=int, default=1)
+    ap.add_argument("--only-one-view", action="store_true", help="skip the 2-view runs")
     ap.add_argument("--speculative", action="store_true")
     ap.add_argument("--score-children", action="store_true",
                     help="the upper-arm search also scores the forearm and hand (they show its twist)")
@@ -234,22 +235,26 @@ def main(argv=None):
         cams = list(fx["video"])
     budgets = dict(kv.split(":") for kv in args.evals.split(","))
     results = {}
+    counts = [(len(first_frame_clicks(rig, [c], truth[0])[c.name]), i) for i, c in enumerate(cams)]
+    solo = cams[max(counts)[1]]  # the 1-view run films with the view that sees most first-frame landmarks
     for nv in ((2, 1) if args.one_view != "none" else (2,)):
-        use = cams[:nv]
+        if nv == 2 and args.only_one_view:
+            continue
+        use = cams if nv == 2 else [solo]
         clicks = first_frame_clicks(rig, use, truth[0])
         pre = prepose(rig, use, clicks, identity_pose(rig))
         s0 = score(rig, truth[:1], pre.pose[None], "lr")
-        log(f"\n{nv} view(s): pre-positioned start, rms {pre.rms_px:.2f} px; start error elbow "
+        log(f"\n{nv} view(s) ({', '.join(c.name for c in use)}): pre-positioned start, rms {pre.rms_px:.2f} px; start error elbow "
             f"{s0['l']['elbow']:.1f}/{s0['r']['elbow']:.1f} deg, swing {s0['l']['swing']:.1f}/{s0['r']['swing']:.1f} deg (l/r)")
         if nv == 2:
             methods = args.methods.split(",")
         else:
-            if args.one_view == "best":
+            if args.one_view == "best" and results:
                 ok = [m for m in results if results[m]["ok"]] or list(results)
                 methods = [min(ok, key=lambda m: results[m]["s_per_frame"] if results[m]["ok"] else
                                results[m]["err_sum"])]
             else:
-                methods = [args.one_view]
+                methods = [args.one_view if args.one_view != "best" else "sa"]
         for m in methods:
             ev = int(budgets.get(m, 60))
             r = run_method(rig, use, fx, pre.pose, m, ev, args, log)
