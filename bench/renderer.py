@@ -118,6 +118,10 @@ def main(argv=None):
     faithful = _rate(lambda: r.evaluate_faithful(nxt(1), mask), 1, args.seconds)
     single = _rate(lambda: r.evaluate(nxt(1)), 1, args.seconds)
     batched = _rate(lambda: r.evaluate(nxt(args.batch)), args.batch, args.seconds)
+    # cost model: seconds per pass vs hypotheses per pass -> fixed cost per pass + cost per hypothesis
+    ks = np.array([1, 4, 16, 64])
+    per_pass = np.array([1.0 / _rate(lambda k=k: r.evaluate(nxt(k)), 1, args.seconds / 4)[0] for k in ks])
+    slope, fixed = np.polyfit(ks, per_pass, 1)
     # agreement of the fast path with the faithful one on the same hypotheses
     Q = P[:16]
     fast, ref = r.evaluate(Q), r.evaluate_faithful(Q, mask)
@@ -140,6 +144,9 @@ def main(argv=None):
     print(f"thesis (GeForce 6600, published)    {THESIS_EVALS_PER_S:>10.1f}{THESIS_EVALS_PER_S / faithful[0]:>12.1f}")
     print("(CPU ms/eval: process CPU time of all threads, llvmpipe's included, per evaluation — the cost "
           "without other load; eval/s is wall clock on this machine as loaded)")
+    print(f"cost model (passes of {', '.join(map(str, ks))} hypotheses: "
+          f"{', '.join(f'{1000 * t:.2f}' for t in per_pass)} ms): {1000 * fixed:.2f} ms fixed per pass + "
+          f"{1000 * slope:.3f} ms per hypothesis")
     print(f"goals on 2-core llvmpipe: batched >= 2000/s ({'met' if batched[0] >= 2000 else 'NOT met'}), "
           f"single >= 600/s ({'met' if single[0] >= 600 else 'NOT met'})")
     print(f"fast vs faithful on 16 hypotheses: max |error diff| {agree:.3f} (0..255 units), max relative "
