@@ -28,7 +28,8 @@ __all__ = ["bundle_adjust"]
 
 
 def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prior_f=None, prior_sigma_log=0.05,
-                  f_bounds=None, loss="linear", f_scale=2.0, max_nfev=100, xtol=1e-8, ftol=1e-9):
+                  f_bounds=None, loss="linear", f_scale=2.0, max_nfev=100, xtol=1e-8, ftol=1e-9,
+                  shape_prior=None, shape_sigma=0.05):
     """Refine cameras and points on the reprojection error.
 
     Parameters
@@ -41,6 +42,11 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
     prior_f : (V,) focal prior in px (NaN = none), with ``prior_sigma_log`` (relative width).
     f_bounds : (V, 2) float, optional focal bounds in px (box constraints of the solver).
     loss, f_scale : robust loss of ``least_squares`` (default plain least squares).
+    shape_prior : (N, 3) float, optional expected point positions (metres, NaN rows = no prior), e.g.
+        the generic model's landmarks aligned onto the start points; each adds a residual
+        ``(P_n - prior_n) / shape_sigma`` per coordinate. With a loose ``shape_sigma`` (5 cm, far above
+        what a pixel is worth) it only decides the directions the pixels leave free: a side view that
+        sees few landmarks can otherwise turn with the points it shares with one other view.
 
     Returns
     -------
@@ -58,6 +64,10 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
     obs = pix[vi, ni]
     pri = np.zeros(V, bool) if prior_f is None else (np.isfinite(prior_f) & ff)
     prior_f = np.where(pri, prior_f if prior_f is not None else 1.0, 1.0)
+    shp = np.zeros(N, bool) if shape_prior is None else np.all(np.isfinite(shape_prior), axis=1)
+    SP = np.where(shp[:, None], shape_prior, 0.0) if shape_prior is not None else np.zeros((N, 3))
+    n_shape = 3 * int(shp.sum())
+    shp_idx = np.flatnonzero(shp)
 
     d0 = np.einsum("vj,vj->v", R0[:, 2], np.broadcast_to(P0.mean(0), (V, 3))) + t0[:, 2]   # centroid depth
     # parameter layout
@@ -94,6 +104,9 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
         if pri.any():
             rp = np.log(Kn[pri, 0, 0] / prior_f[pri]) / prior_sigma_log
             r = np.concatenate([r, rp])
+        if n_shape:
+            Pn = P0 + x[n_cam:].reshape(N, 3)
+            r = np.concatenate([r, ((Pn[shp_idx] - SP[shp_idx]) / shape_sigma).ravel()])
         return r
 
     # sparsity pattern: rows (2M [+ priors]) x columns
@@ -108,11 +121,14 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
             rows.append(rr)
             cols.append(n_cam + 3 * ni + c)
     rows, cols = np.concatenate(rows), np.concatenate(cols)
-    n_res = 2 * M + int(pri.sum())
-    prior_rows = 2 * M + np.arange(int(pri.sum()))
+    n_pri = int(pri.sum())
+    n_res = 2 * M + n_pri + n_shape
+    prior_rows = 2 * M + np.arange(n_pri)
     prior_cols = cam_off[np.flatnonzero(pri)] + 6
-    rows_all = np.concatenate([rows, prior_rows])
-    cols_all = np.concatenate([cols, prior_cols])
+    shape_rows = 2 * M + n_pri + np.arange(n_shape)
+    shape_cols = n_cam + (3 * shp_idx[:, None] + np.arange(3)[None]).ravel()
+    rows_all = np.concatenate([rows, prior_rows, shape_rows])
+    cols_all = np.concatenate([cols, prior_cols, shape_cols])
     order = np.lexsort((cols_all, rows_all))
     rows_all, cols_all = rows_all[order], cols_all[order]
     sparsity = csr_matrix((np.ones(len(rows_all)), (rows_all, cols_all)), shape=(n_res, n_par))
@@ -146,6 +162,8 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
         data = np.concatenate(blocks)
         if pri.any():
             data = np.concatenate([data, np.full(int(pri.sum()), 1.0 / prior_sigma_log)])
+        if n_shape:
+            data = np.concatenate([data, np.full(n_shape, 1.0 / shape_sigma)])
         del vals
         J = csr_matrix((data[order], (rows_all, cols_all)), shape=(n_res, n_par))
         return J.toarray() if dense else J

@@ -204,7 +204,7 @@ def _validate(views, model_points):
 # ---------------------------------------------------------------------------- the loop
 def calibrate(views, model_points, subject_height_m=None, model_height_m=None, bundle=False,
               max_iter=100, tol=1e-4, patience=3, weights="pixel", polish=True, fail_px=50.0,
-              bundle_kwargs=None, loop_focal=False, gauge_each_iter=True, on_iter=None):
+              bundle_kwargs=None, loop_focal=False, gauge_each_iter=True, on_iter=None, shape_prior_m=0.02):
     """Calibrate the cameras and reconstruct the landmarks (thesis ch. 4, setups 1-3).
 
     Parameters
@@ -227,6 +227,13 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     on_iter : callable ``(iteration, R (V,3,3), t (V,3), K (V,3,3), P (N,3), names)``, optional
         — observes every iterate (e.g. to measure drift against ground truth).
     fail_px : float, a best iterate whose mean error exceeds this raises :class:`MocapError`.
+    shape_prior_m : float or None, beyond the thesis (setup 3, bundle adjustment): the generic model's
+        head and trunk landmarks (:data:`SHAPE_PRIOR_LANDMARKS`, little changed by a stance), aligned
+        onto the reconstruction by a similarity, pull their points with this standard deviation
+        (metres). Loose enough that the pixels decide wherever they can; it settles the directions
+        they leave free (a side view that sees few landmarks turning with the points it shares with
+        one other view). Used only when a view has fewer than :data:`SHAPE_PRIOR_MIN_LANDMARKS`
+        landmarks (elsewhere the pixels pin everything down and the prior only costs time). None = off.
 
     Returns
     -------
@@ -398,8 +405,17 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         loop_info = {"mean_error_px": err, "iterations": len(history), "cameras": (R.copy(), t.copy(), K.copy()),
                      "points": P.copy()}
         t0 = time.perf_counter()
+        kw = dict(bundle_kwargs or {})
+        weak = [v.name for j, v in enumerate(views) if mask[j].sum() < SHAPE_PRIOR_MIN_LANDMARKS]
+        if shape_prior_m and setup == 3 and "shape_prior" not in kw and weak:
+            prior_pts = _shape_prior(P, G0, L)
+            if prior_pts is not None:
+                kw.update(shape_prior=prior_pts, shape_sigma=float(shape_prior_m))
+                warn.append(f"view(s) {', '.join(weak)} have fewer than {SHAPE_PRIOR_MIN_LANDMARKS} landmarks: the "
+                            f"bundle adjustment also used the generic model's head and trunk layout as a loose "
+                            f"prior ({100 * shape_prior_m:.0f} cm); mark more landmarks there if you can")
         R, t, K, P, binfo = bundle_adjust(R, t, K, P, pix, mask, free_focal=free_focal, prior_f=prior, f_bounds=fb,
-                                          **(bundle_kwargs or {}))
+                                          **kw)
         timings["bundle"] = time.perf_counter() - t0
         if not binfo["success"]:
             warn.append(f"bundle adjustment did not converge ({binfo['message']})")
@@ -477,6 +493,28 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
                              std_error=float(all_r.std()), history=history, best_iter=best_it, converged=converged,
                              stop_reason=stop, setup=setup, given=given, focal_estimated=focal_info, loop=loop_info,
                              warnings=warn, timings=timings, scale=scale)
+
+
+SHAPE_PRIOR_LANDMARKS = ("head_top", "nose_tip", "chin", "ear_l", "ear_r", "c7", "jugular_notch", "nipple_l",
+                         "nipple_r", "navel", "sacrum", "hip_l", "hip_r", "crotch")
+"""Landmarks of the head and trunk: their layout on the generic model is a usable prior for the
+subject's (a stance moves the limbs, not these)."""
+
+
+SHAPE_PRIOR_MIN_LANDMARKS = 12
+"""A view with fewer landmarks than this turns the shape prior of the bundle adjustment on."""
+
+
+def _shape_prior(P, G, names):
+    """(N, 3) the generic model's head/trunk landmarks aligned onto the points ``P`` by a similarity
+    (NaN rows for the other landmarks), or None when fewer than 4 of them are reconstructed."""
+    sel = np.array([n in SHAPE_PRIOR_LANDMARKS for n in names]) & np.all(np.isfinite(P), axis=1)
+    if sel.sum() < 4:
+        return None
+    s, Rs, Ts = similarity_fit(G[sel], P[sel])
+    out = np.full_like(P, np.nan)
+    out[sel] = s * G[sel] @ Rs.T + Ts
+    return out
 
 
 def _centers(R, t):

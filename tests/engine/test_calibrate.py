@@ -217,3 +217,34 @@ def test_setup1_refuses_parallel_rays(truth2):
     vs = [View("a", obs, c1.size, camera=c1, fixed=True), View("b", obs, c1.size, camera=twin, fixed=True)]
     with pytest.raises(MocapError, match="could be triangulated"):
         calibrate(vs, _model(T))
+
+
+def _weak_view(T, weak, keep=8):
+    """Observations where view ``weak`` sees only ``keep`` landmarks, each also seen by one other view
+    only (a side view of the demo: its pose can turn with the points it triangulates)."""
+    obs = {k: (list(v[0]), np.asarray(v[1])) for k, v in T.observations.items()}
+    n, uv = obs[weak]
+    obs[weak] = (n[:keep], uv[:keep])
+    for lm in n[:keep]:
+        for k in [k for k in obs if k != weak and lm in obs[k][0]][1:]:
+            i = obs[k][0].index(lm)
+            obs[k] = (obs[k][0][:i] + obs[k][0][i + 1:], np.delete(obs[k][1], i, axis=0))
+    return obs
+
+
+def test_shape_prior_pins_a_weakly_observed_view():
+    from types import SimpleNamespace
+
+    T = make_truth(1.0, seed=1)
+    T2 = SimpleNamespace(observations=_weak_view(T, "cam2"), cameras=T.cameras)
+    kw = dict(subject_height_m=T.subject.height(), model_height_m=T.generic.height(), bundle=True)
+    err = {}
+    for sp in (None, 0.02):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MocapWarning)
+            r = calibrate(_views(T2), _model(T), shape_prior_m=sp, **kw)
+        names = list(r.points)
+        s, Rs, Ts = similarity_fit(np.array([r.points[n] for n in names]), np.array([T.points[n] for n in names]))
+        err[sp] = rotation_angle_deg(r.cameras["cam2"].R @ Rs.T, T.cameras["cam2"].R)
+        assert any("loose prior" in m for m in r.warnings) == (sp is not None), r.warnings
+    assert err[0.02] < 6.0 and err[0.02] < 0.5 * err[None], err
