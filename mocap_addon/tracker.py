@@ -50,7 +50,8 @@ class TrackOptions:
     hand_in_forearm : bool, the forearm search scores the hand too (it shows the forearm twist).
     twist_in_forearm : bool, beyond the thesis: the forearm search also re-searches the shoulder twist
         (axial rotation of the upper arm), which is nearly invisible on the upper arm itself (a
-        cylinder) but turns the plane the forearm bends in; the upper arm rides along.
+        cylinder) but turns the plane the forearm bends in; the upper arm rides along. Off by
+        default: on bench/tracker.py it helped one arm and hurt the other.
     scan : bool, beyond the thesis (off by default: no measured gain yet on bench/tracker.py): before
         each forearm search, one batched renderer pass scores a coarse grid around the start
         (:data:`SCAN_GRID_DEG`: elbow +-15 deg x forearm twist +-40 deg) and the search starts from its
@@ -152,7 +153,7 @@ class TrackResult:
 
 SCAN_GRID_DEG = {"forearm": {3: (-15.0, 0.0, 15.0), 4: (-40.0, -20.0, 0.0, 20.0, 40.0)}}
 """Coarse start grids per stage (DOF index -> offsets in degrees from the frame's start), scored in
-one batched pass when ``TrackOptions.scan`` (25 and 45 hypotheses)."""
+one batched pass when ``TrackOptions.scan`` (15 hypotheses for the forearm)."""
 
 
 SCAN_MARGIN = 0.95

@@ -120,8 +120,9 @@ class GPUPartRenderer:
         Hypotheses per GPU pass (larger batches are split).
     lod_cell : float or (V,) float
         Vertex-clustering cell (metres) of the rendered triangles (``mesh_lod.cluster_faces``), per
-        vertex when an array (e.g. coarser on the hands); 0 renders ``rig.faces`` unchanged. 0.01 leaves arms and torso almost intact and thins the sub-pixel
-        finger triangles that dominate the arm's cost (3,190 -> 739 hand triangles on the sample rig).
+        vertex when an array (e.g. coarser on the hands); 0 renders ``rig.faces`` unchanged. 0.01
+        leaves arms and torso almost intact and thins the sub-pixel finger triangles that dominate
+        the arm's cost (3,190 -> 739 hand triangles on the sample rig).
     occluder_cell : float
         Optional coarser cell for the moving triangles that occlude but are not scored during a part
         search (the forearm and hand while the upper arm is searched). Default 0: they are rendered at
