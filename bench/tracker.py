@@ -188,7 +188,10 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--frames", type=int, default=120, help="frames tracked (from the first)")
+    ap.add_argument("--sequence-frames", type=int, default=120,
+                    help="length of the rendered motion: the same combined motion over more frames is slower "
+                         "per frame (240 = half the speed)")
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--samples", type=int, default=6)
     ap.add_argument("--methods", default="sa,nm,cmaes")
@@ -223,7 +226,7 @@ def main(argv=None):
     from mocap_addon.skeleton import identity_pose
 
     w, h = (int(x) for x in args.size.split("x"))
-    fx = footage(n_frames=120, size=(w, h), samples=args.samples, log=log, need=args.frames,
+    fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]
     n = min(args.frames, len(fx["frames"]))
