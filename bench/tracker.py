@@ -152,7 +152,10 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
 
     if args.scale != 1.0:   # track on downscaled frames (K scales with them)
         cams = [c.scaled(args.scale) for c in cams]
-    renderer = GPUPartRenderer(rig, cams, rigid=True, occlusion_penalty=args.penalty)
+    from mocap_addon.blender.track_io import OCCLUSION_PENALTY
+
+    penalty = OCCLUSION_PENALTY if args.penalty is None else args.penalty
+    renderer = GPUPartRenderer(rig, cams, rigid=True, occlusion_penalty=penalty)
     learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
     frames = [int(f) for f in fx["frames"][:args.frames]]
 
@@ -210,8 +213,9 @@ def main(argv=None):
     ap.add_argument("--polish", type=int, default=0, help="joint 5-DOF polish evaluations per arm and frame")
     ap.add_argument("--sa", default="t_scale=0.15,n_temps=2,iters_per_temp=8",
                     help="annealing schedule options, e.g. t_scale=0.15,n_temps=2,iters_per_temp=8")
-    ap.add_argument("--penalty", type=float, default=10.0,
-                    help="renderer occlusion penalty (intensity units for a fully hidden part)")
+    ap.add_argument("--penalty", type=float, default=None,
+                    help="renderer occlusion penalty (intensity units for a fully hidden part; default "
+                         "track_io.OCCLUSION_PENALTY, what the CLI and the operator use)")
     ap.add_argument("--scale", type=float, default=1.0, help="track on frames downscaled by this factor")
     ap.add_argument("--no-predict", action="store_true")
     ap.add_argument("--true-cameras", action="store_true",

@@ -64,10 +64,10 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
     obs = pix[vi, ni]
     pri = np.zeros(V, bool) if prior_f is None else (np.isfinite(prior_f) & ff)
     prior_f = np.where(pri, prior_f if prior_f is not None else 1.0, 1.0)
-    shp = np.zeros(N, bool) if shape_prior is None else np.all(np.isfinite(shape_prior), axis=1)
-    SP = np.where(shp[:, None], shape_prior, 0.0) if shape_prior is not None else np.zeros((N, 3))
-    n_shape = 3 * int(shp.sum())
-    shp_idx = np.flatnonzero(shp)
+    shp_idx = (np.zeros(0, int) if shape_prior is None
+               else np.flatnonzero(np.all(np.isfinite(shape_prior), axis=1)))
+    n_shape = 3 * len(shp_idx)
+    shp_d0 = P0[shp_idx] - np.asarray(shape_prior)[shp_idx] if n_shape else None  # start offset from the prior
 
     d0 = np.einsum("vj,vj->v", R0[:, 2], np.broadcast_to(P0.mean(0), (V, 3))) + t0[:, 2]   # centroid depth
     # parameter layout
@@ -105,8 +105,7 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
             rp = np.log(Kn[pri, 0, 0] / prior_f[pri]) / prior_sigma_log
             r = np.concatenate([r, rp])
         if n_shape:
-            Pn = P0 + x[n_cam:].reshape(N, 3)
-            r = np.concatenate([r, ((Pn[shp_idx] - SP[shp_idx]) / shape_sigma).ravel()])
+            r = np.concatenate([r, ((shp_d0 + x[n_cam:].reshape(N, 3)[shp_idx]) / shape_sigma).ravel()])
         return r
 
     # sparsity pattern: rows (2M [+ priors]) x columns

@@ -197,6 +197,41 @@ def _depth_maps(renderer, pose, root_offset):
     return fn(pose, root_offset=root_offset) if fn is not None else None
 
 
+def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_factor, root_offset,
+                 scan_stage=None):
+    """One part search: the static body rendered once (``begin_part``), then the free DOFs searched.
+
+    Parameters
+    ----------
+    params : (5,) the arm's start parameters (radians); free : DOF indices searched; bones : the
+    bones that move (their subtree too); masks : scored part ids; options : AnnealOptions;
+    step_factor : multiplies the DOFs' initial steps; scan_stage : stage name whose coarse start grid
+    is scored first (:func:`_scan_start`), or None.
+
+    Returns
+    -------
+    (params (5,) new array, the :class:`_Objective` (its ``best`` row), evaluations, renderer calls)
+    """
+    renderer.begin_part(bones, pose, mask_parts=masks, root_offset=root_offset)
+    obj = _Objective(renderer, arm, pose, params, free)
+    out, n_evals, n_calls = params.copy(), 0, 0
+    f = list(free)
+    if f:
+        lo, hi = arm.lower[f], arm.upper_bounds[f]
+        x0 = params[f]
+        if scan_stage is not None:
+            x0, n_evals = _scan_start(obj, x0, free, scan_stage, lo, hi)
+            n_calls = int(n_evals > 0)
+        res = minimize(obj, x0, arm.step[f] * step_factor, lo, hi, options)
+        out[f] = res.x
+        n_evals += res.n_evals
+        n_calls += res.n_calls
+    else:
+        obj(params[None, f])
+    renderer.end_part()
+    return out, obj, n_evals, n_calls
+
+
 class _Objective:
     """Batched criterion of a parameter subset: (K, d) -> (K,), remembering the best EvalResult row."""
 
@@ -253,6 +288,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     out, warnings = [], []
     vis_prev = {}
     torso_bones = [rig.bone_index(b) for b in rig.roles.get("root", [])] or [0]
+    stages = _stages(opt)
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
         renderer.set_frame(images)
@@ -271,7 +307,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         crit, err, vis = {}, {}, {}
         n_evals = n_calls = 0
         fw = []
-        for level, (stage, idx) in enumerate(_stages(opt)):
+        for level, (stage, idx) in enumerate(stages):
             # siblings of this level, least occluded first (7.6)
             sides = list(arms)
             part_ids = [_part_id(f"{stage}_{s}") for s in sides]
@@ -295,24 +331,12 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                     masks += [_part_id(f"forearm_{s}"), _part_id(f"hand_{s}")]
                 if stage == "forearm" and opt.hand_in_forearm:
                     masks += [_part_id(f"hand_{s}")]
-                renderer.begin_part(bones, pose, mask_parts=masks, root_offset=root_offset)
-                obj = _Objective(renderer, a, pose, cur[s], free)
-                if free:
-                    so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
-                                          + (s == "r")})
-                    x0 = cur[s][list(free)]
-                    if opt.scan:
-                        x0, n_scan = _scan_start(obj, x0, free, stage, a.lower[list(free)], a.upper_bounds[list(free)])
-                        n_evals += n_scan
-                        n_calls += int(n_scan > 0)
-                    res = minimize(obj, x0, a.step[list(free)] * opt.step_scale,
-                                   a.lower[list(free)], a.upper_bounds[list(free)], so)
-                    cur[s][list(free)] = res.x
-                    n_evals += res.n_evals
-                    n_calls += res.n_calls
-                else:
-                    obj(cur[s][None, list(free)])
-                renderer.end_part()
+                so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
+                                      + (s == "r")})
+                cur[s], obj, ne, nc = _search_part(renderer, a, pose, cur[s], free, bones, masks, so,
+                                                   opt.step_scale, root_offset, stage if opt.scan else None)
+                n_evals += ne
+                n_calls += nc
                 pose = a.apply(pose, cur[s])[0]
                 crit[part], err[part], vis[part] = obj.best
                 if vis[part] < LOW_CONFIDENCE_V:
@@ -321,15 +345,11 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             for s, a in arms.items():
                 free = opt.dofs.free(range(5))
                 masks = [_part_id(f"{p}_{s}") for p in ("upper_arm", "forearm", "hand")]
-                renderer.begin_part(a.upper, pose, mask_parts=masks, root_offset=root_offset)
-                obj = _Objective(renderer, a, pose, cur[s], free)
                 so = AnnealOptions(method="nm", max_evals=opt.polish_evals, seed=opt.search.seed)
-                res = minimize(obj, cur[s][list(free)], 0.5 * a.step[list(free)] * opt.step_scale,
-                               a.lower[list(free)], a.upper_bounds[list(free)], so)
-                cur[s][list(free)] = res.x
-                n_evals += res.n_evals
-                n_calls += res.n_calls
-                renderer.end_part()
+                cur[s], _, ne, nc = _search_part(renderer, a, pose, cur[s], free, a.upper, masks, so,
+                                                 0.5 * opt.step_scale, root_offset)
+                n_evals += ne
+                n_calls += nc
                 pose = a.apply(pose, cur[s])[0]
         params = cur
         vis_prev = dict(vis)

@@ -45,12 +45,18 @@ def landmark_overlays(capture_path, build_rep, out_dir) -> list:
                     cv2.circle(img, (int(round(q[0])), int(round(q[1]))), 3, (0, 0, 255), 1, cv2.LINE_AA)
             cv2.drawMarker(img, p, (0, 200, 0), cv2.MARKER_CROSS, 7, 1, cv2.LINE_AA)
             cv2.putText(img, name, (p[0] + 4, p[1] - 3), cv2.FONT_HERSHEY_SIMPLEX, 0.3, (255, 255, 255), 1, cv2.LINE_AA)
-        cv2.putText(img, f"{v.name}: + clicked, o reprojected", (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (255, 255, 255), 1, cv2.LINE_AA)
-        path = os.path.join(out_dir, f"landmarks_{v.name}.png")
-        cv2.imwrite(path, img)
-        written.append(path)
+        written.append(_write_captioned(img, f"{v.name}: + clicked, o reprojected", (6, 14), 0.45,
+                                        os.path.join(out_dir, f"landmarks_{v.name}.png")))
     return written
+
+
+def _write_captioned(img, caption, origin, scale, path):
+    """Write ``img`` (BGR) to ``path`` with a white caption at ``origin`` (px); returns ``path``."""
+    import cv2
+
+    cv2.putText(img, caption, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.imwrite(path, img)
+    return path
 
 
 def _part_colours():
@@ -105,9 +111,6 @@ def tracked_mesh_overlays(scene, take_path, out_dir, n_frames=4) -> list:
                     cv2.fillPoly(layer, list(pts[sel]), tuple(int(x) for x in colours[c]), lineType=cv2.LINE_AA,
                                  shift=4)
             out = cv2.addWeighted(img, 0.5, layer, 0.5, 0)
-            cv2.putText(out, f"{tv.name} frame {f}: tracked model", (4, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
-                        (255, 255, 255), 1, cv2.LINE_AA)
-            path = os.path.join(out_dir, f"tracked_{tv.name}_{int(f):04d}.png")
-            cv2.imwrite(path, out)
-            written.append(path)
+            written.append(_write_captioned(out, f"{tv.name} frame {f}: tracked model", (4, 12), 0.38,
+                                            os.path.join(out_dir, f"tracked_{tv.name}_{int(f):04d}.png")))
     return written

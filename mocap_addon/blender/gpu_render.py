@@ -487,7 +487,10 @@ class GPUPartRenderer:
             self._ibo_cache.pop((v, ("static", id(self))), None)
         self._part = dict(pose=pose, moving=moving, G0=forward_kinematics(rig, pose, root_offset), mask_bits=mask_bits, boxes=boxes, box_bones=used,
                           views=views, root_offset=root_offset, n_moving_faces=len(mov_faces),
-                          n_static_faces=len(stat_faces))
+                          n_static_faces=len(stat_faces),
+                          # (nV, 3, 4) K [R | t] (ideal pinhole, as rendered) and (nV, 4) ROIs for _windows
+                          proj=np.stack([c.K @ np.c_[c.R, c.t] for c in self.cameras]),
+                          rois=np.array([v["roi"] for v in views], np.float64))
         gpu.state.depth_test_set("NONE")
 
     def _sphere_roi(self, cam, centre, radius):
@@ -517,13 +520,9 @@ class GPUPartRenderer:
         Sb = S[:, P["box_bones"]]  # (K, nb, 4, 4)
         X = np.einsum("kbij,bcj->kbci", Sb[:, :, :3, :3], boxes) + Sb[:, :, None, :3, 3]
         X = X.reshape(K, -1, 3)
-        # all views at once: (nV, 3, 4) projection matrices K [R | t] (ideal pinhole, as rendered)
-        Pm = P.get("proj")
-        if Pm is None:
-            Pm = P["proj"] = np.stack([c.K @ np.c_[c.R, c.t] for c in self.cameras])
+        Pm, roi = P["proj"], P["rois"]  # all views at once
         h = np.einsum("vij,knj->kvni", Pm[:, :, :3], X) + Pm[None, :, None, :, 3]  # (K, nV, n, 3)
         z = h[..., 2]
-        roi = np.array([v["roi"] for v in P["views"]], np.float64)  # (nV, 4)
         bad = np.any(z <= self.near, axis=2)  # (K, nV): a corner behind the camera -> whole ROI
         uv = h[..., :2] / np.where(z > self.near, z, 1.0)[..., None]
         lo = np.floor(uv.min(axis=2)) - 1
@@ -600,9 +599,17 @@ class GPUPartRenderer:
         if FW * FH <= DIRECT_READ_PX:
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction
             # shader's extra flush; sum them on the CPU
-            full = t.read(0, FW, FH)  # (FH, FW, 4)
-            sums = _tile_sums(full, nrows, th, ncols, tw)[:n_tiles]
-            return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
+            sums = _tile_sums(t.read(0, FW, FH), nrows, th, ncols, tw)
+        else:
+            sums = self._reduced_tile_sums(t, tw, th, ncols, nrows)
+        sums = sums[:n_tiles]
+        return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
+
+    def _reduced_tile_sums(self, t, tw, th, ncols, nrows):
+        """Tile sums of pass target ``t`` through the GPU reduction (blocks of BLOCK x BLOCK summed by a
+        shader, a few hundred bytes read back): (nrows * ncols, 4) float64."""
+        import gpu
+
         rtw, rth = tw // BLOCK, th // BLOCK
         RW, RH = ncols * rtw, nrows * rth
         r = self._pass_target("reduce", RW, RH)
@@ -614,9 +621,7 @@ class GPUPartRenderer:
             rs.uniform_int("rtile", (rtw, rth))
             rs.uniform_int("block", BLOCK)
             self._quad.draw(rs)
-        red = r.read(0, RW, RH)  # (RH, RW, 4)
-        sums = _tile_sums(red, nrows, rth, ncols, rtw)[:n_tiles]
-        return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
+        return _tile_sums(r.read(0, RW, RH), nrows, rth, ncols, rtw)
 
     # ------------------------------------------------------------------ thesis-faithful baseline
     def evaluate_faithful(self, poses, mask_parts) -> EvalResult:
