@@ -67,7 +67,7 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
     shp_idx = (np.zeros(0, int) if shape_prior is None
                else np.flatnonzero(np.all(np.isfinite(shape_prior), axis=1)))
     n_shape = 3 * len(shp_idx)
-    shp_d0 = P0[shp_idx] - np.asarray(shape_prior)[shp_idx] if n_shape else None  # start offset from the prior
+    shp_P0, shp_X = (P0[shp_idx], np.asarray(shape_prior, float)[shp_idx]) if n_shape else (None, None)
 
     d0 = np.einsum("vj,vj->v", R0[:, 2], np.broadcast_to(P0.mean(0), (V, 3))) + t0[:, 2]   # centroid depth
     # parameter layout
@@ -105,7 +105,8 @@ def bundle_adjust(R, t, K, P, pix, mask, free_focal=None, fix_cameras=None, prio
             rp = np.log(Kn[pri, 0, 0] / prior_f[pri]) / prior_sigma_log
             r = np.concatenate([r, rp])
         if n_shape:
-            r = np.concatenate([r, ((shp_d0 + x[n_cam:].reshape(N, 3)[shp_idx]) / shape_sigma).ravel()])
+            Ps = shp_P0 + x[n_cam:].reshape(N, 3)[shp_idx]  # the prior's points at x
+            r = np.concatenate([r, ((Ps - shp_X) / shape_sigma).ravel()])
         return r
 
     # sparsity pattern: rows (2M [+ priors]) x columns
