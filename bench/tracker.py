@@ -14,6 +14,7 @@ of more than 3 consecutive frames with any of those errors above 15 deg.
 
     .venv/bin/python bench/tracker.py                    # 120 frames 640x480, all methods, 2 + 1 views
     .venv/bin/python bench/tracker.py --frames 24 --methods nm --evals 40
+    .venv/bin/python bench/tracker.py --methods sa --one-view none --seeds 0,1,2,3   # spread over seeds
 """
 from __future__ import annotations
 
@@ -221,6 +222,8 @@ def main(argv=None):
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: track through the true cameras instead of the calibrated ones")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default="", help="comma-separated annealing seeds: each method runs once per seed and "
+                    "the mean is printed (the tracker is chaotic; one seed can mislead)")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args(argv)
@@ -264,17 +267,33 @@ def main(argv=None):
                 methods = [args.one_view if args.one_view != "best" else "sa"]
         for m in methods:
             ev = int(budgets.get(m, 60))
-            r = run_method(rig, use, fx, pre.pose, m, ev, args, log)
-            sc = score(rig, truth, r["poses"], "lr")
-            ok = all(sc[s][k] <= BARS[k] for s in sc for k in BARS) and not any(sc[s]["diverged"] for s in sc)
-            r.update(score=sc, ok=ok, err_sum=sum(sc[s][k] for s in sc for k in BARS))
+            seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [args.seed]
+            runs = []
+            for seed in seeds:
+                args.seed = seed
+                r = run_method(rig, use, fx, pre.pose, m, ev, args, log)
+                sc = score(rig, truth, r["poses"], "lr")
+                ok = all(sc[s][k] <= BARS[k] for s in sc for k in BARS) and not any(sc[s]["diverged"] for s in sc)
+                r.update(score=sc, ok=ok, err_sum=sum(sc[s][k] for s in sc for k in BARS), seed=seed)
+                runs.append(r)
+                log(f"  {m:6s} {ev:4d} evals/part{f' seed {seed}' if len(seeds) > 1 else ''}: "
+                    f"{r['evals_per_frame']:6.0f} evals/frame, {r['evals_per_s']:5.0f} evals/s, "
+                    f"{r['s_per_frame']:5.2f} s/frame | " + " | ".join(
+                        f"{s}: elbow {sc[s]['elbow']:.2f} swing {sc[s]['swing']:.2f} twist {sc[s]['twist']:.2f} "
+                        f"(max {sc[s]['elbow_max']:.1f}/{sc[s]['swing_max']:.1f}/{sc[s]['twist_max']:.1f}, "
+                        f"off-run {sc[s]['longest_off_run']})" for s in sc) + f" | bars {'MET' if ok else 'not met'}")
+            if len(runs) > 1:  # the tracker is chaotic: one seed's figures can mislead
+                log(f"  {m:6s} mean over seeds {args.seeds}: " + " | ".join(
+                    f"{s}: " + " ".join(f"{k} {np.mean([q['score'][s][k] for q in runs]):.2f}"
+                                        f" (range {min(q['score'][s][k] for q in runs):.1f}-"
+                                        f"{max(q['score'][s][k] for q in runs):.1f})" for k in BARS)
+                    for s in "lr") + f" | diverged in {sum(any(q['score'][s]['diverged'] for s in 'lr') for q in runs)}"
+                    f" of {len(runs)} runs")
+            r = runs[0]
             key = m if nv == 2 else f"{m}_1view"
             results[key] = r
-            log(f"  {m:6s} {ev:4d} evals/part: {r['evals_per_frame']:6.0f} evals/frame, {r['evals_per_s']:5.0f} evals/s, "
-                f"{r['s_per_frame']:5.2f} s/frame | " + " | ".join(
-                    f"{s}: elbow {sc[s]['elbow']:.2f} swing {sc[s]['swing']:.2f} twist {sc[s]['twist']:.2f} "
-                    f"(max {sc[s]['elbow_max']:.1f}/{sc[s]['swing_max']:.1f}/{sc[s]['twist_max']:.1f}, "
-                    f"off-run {sc[s]['longest_off_run']})" for s in sc) + f" | bars {'MET' if ok else 'not met'}")
+            if len(runs) > 1:
+                results[key]["seed_runs"] = [{k: v for k, v in q.items() if k != "poses"} for q in runs]
     log(f"\nbars: mean elbow <= {BARS['elbow']} deg, swing <= {BARS['swing']} deg, twist <= {BARS['twist']} deg "
         f"(elbow >= 30 deg), no > 3-frame run above 15 deg; thesis: ~1600 evals and 8-10 s per frame")
     if "sa" in results:
