@@ -176,7 +176,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
                                             speculative=args.speculative, **extra),
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
-                       twist_in_forearm=args.twist_in_forearm, scan=args.scan)
+                       twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
@@ -219,6 +219,8 @@ def main(argv=None):
                          "track_io.OCCLUSION_PENALTY, what the CLI and the operator use)")
     ap.add_argument("--scale", type=float, default=1.0, help="track on frames downscaled by this factor")
     ap.add_argument("--no-predict", action="store_true")
+    ap.add_argument("--background", type=float, default=0.0,
+                    help="background term weight (TrackOptions.background; 0 = off, the thesis's criterion)")
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: track through the true cameras instead of the calibrated ones")
     ap.add_argument("--seed", type=int, default=0)

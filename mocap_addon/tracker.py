@@ -61,6 +61,14 @@ class TrackOptions:
     polish_evals : int, beyond the thesis: after the hierarchical stages, a joint Nelder-Mead over all
         free DOFs of each arm (half steps, this many evaluations, scoring upper arm + forearm + hand),
         so shoulder twist and forearm twist can trade off; 0 = off.
+    background : float, beyond the thesis, opt-in: weight (intensity units) of a background term. The
+        tracker learns a running background plate per view from the pixels the puppet does not cover
+        (:class:`mocap_addon.background.BackgroundPlates`, every frame) and the renderer charges this
+        much for every searched-part pixel that looks like that background, against the drift of
+        textures re-learned at the tracked pose. 0 = off (the thesis's criterion, the default): on
+        bench/tracker.py (4 seeds) 40 halved the left arm's errors, but on the 160x120 clip of
+        tests/blender/test_track_gpu.py it lost the right arm (README). Used when the renderer has
+        ``set_background`` and ``depth_maps`` (the GPU renderer).
     torso_check_every : int, measure the torso criterion every N frames (it costs a full render).
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
         first-frame value (and ``torso_warn_min`` more intensity units).
@@ -78,6 +86,7 @@ class TrackOptions:
     torso_check: bool = True
     torso_check_every: int = 5
     polish_evals: int = 0
+    background: float = 0.0
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -85,7 +94,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale",
+                 "scan", "step_scale", "background",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -289,6 +298,11 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     vis_prev = {}
     torso_bones = [rig.bone_index(b) for b in rig.roles.get("root", [])] or [0]
     stages = _stages(opt)
+    plates = None
+    if opt.background > 0 and hasattr(renderer, "set_background") and hasattr(renderer, "depth_maps"):
+        from .background import BackgroundPlates
+
+        plates = BackgroundPlates(renderer.cameras)
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
         renderer.set_frame(images)
@@ -296,6 +310,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, force=True,
                             depth=_depth_maps(renderer, pose, root_offset))
             renderer.set_textures(textures.textures)
+        if plates is not None and index == 0:
+            plates.update(images, _depth_maps(renderer, pose, root_offset))
+            renderer.set_background(plates.plates, opt.background)
         # constant-velocity prediction in parameter space
         start = {s: params[s].copy() for s in arms}
         if opt.predict and prev is not None:
@@ -365,10 +382,13 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 elif torso > opt.torso_warn_factor * torso0 and torso > torso0 + opt.torso_warn_min:
                     fw.append(f"frame {frame}: the criterion over the torso rose from {torso0:.1f} to "
                               f"{torso:.1f}; the tracker assumes a static torso (did the subject move?)")
+        depth = None
         if textures is not None and index > 0 and textures.due(frame):
-            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images,
-                            depth=_depth_maps(renderer, pose, root_offset))
+            depth = _depth_maps(renderer, pose, root_offset)
+            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, depth=depth)
             renderer.set_textures(textures.textures)
+        if plates is not None and index > 0:
+            plates.update(images, _depth_maps(renderer, pose, root_offset) if depth is None else depth)
         fr = FrameResult(frame=int(frame), pose=pose.copy(), params={s: v.copy() for s, v in params.items()},
                          criterion=crit, error=err, visibility=vis,
                          low_confidence={p: v < LOW_CONFIDENCE_V for p, v in vis.items()},

@@ -99,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--method", choices=("anneal", "nelder-mead", "cmaes"), default=None,
                    help="search method (default: the tracker's default)")
     t.add_argument("--frames", help="frame range START:END overriding the take")
+    t.add_argument("--background", type=float, default=None, metavar="W",
+                   help="experimental: weight of a background term (intensity units per part pixel that looks "
+                        "like the background learned so far); default 0 = off, the thesis's criterion")
 
     e = sub.add_parser("export", help="export the tracked action as BVH or FBX")
     common(e)

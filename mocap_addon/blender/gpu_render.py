@@ -40,6 +40,8 @@ ALIGN = 8
 BLOCK = 16
 PAD = 2
 DIRECT_READ_PX = 256 * 256
+BACKGROUND_MATCH = (6.0, 20.0)
+"""(lo, hi) colour distance to a background plate (0..255, mean over RGB) for a full / no match."""
 """Passes up to this many framebuffer pixels are read back whole and summed on the CPU (no GPU
 reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
 
@@ -183,6 +185,9 @@ class GPUPartRenderer:
         self._vbo, self._corner = zip(*[self._view_vbo(None, v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
         self._frame = None
+        self._background = None
+        self._bg_params = (0.0, 0.0, 1.0, 0.0)
+        self._no_bg = float_texture(np.zeros((1, 1, 4), np.float32))
         self._part = None
         self._inv_rest = np.linalg.inv(rest_matrices(rig))
         quad = gpu.types.GPUVertFormat()
@@ -301,6 +306,29 @@ class GPUPartRenderer:
             frame.append(img[..., :3])
         self._frame = frame
 
+    def set_background(self, plates, weight, match=BACKGROUND_MATCH) -> None:
+        """Background plates for the criterion's background term (``background.BackgroundPlates``).
+
+        Parameters
+        ----------
+        plates : dict view name -> (H, W, 4) float32 (RGB 0..1, row 0 = top; channel 3 = known), or
+            None to switch the term off. Read when a part search begins (``begin_part``).
+        weight : float, intensity units added to the error of a searched-part pixel whose real colour
+            matches the known background.
+        match : (lo, hi) intensity units (mean over RGB): a difference below ``lo`` from the plate is
+            a full match, above ``hi`` none (smooth in between).
+        """
+        if plates is None or weight <= 0:
+            self._background, self._bg_params = None, (0.0, 0.0, 1.0, 0.0)
+            return
+        for cam in self.cameras:
+            p = plates.get(cam.name)
+            if p is None or p.shape != (cam.size[1], cam.size[0], 4):
+                raise MocapError(f"background plate for view {cam.name!r} is missing or not "
+                                 f"{cam.size[0]}x{cam.size[1]}x4")
+        self._background = [plates[c.name] for c in self.cameras]
+        self._bg_params = (float(weight), float(match[0]), float(match[1]), 0.0)
+
     # ------------------------------------------------------------------ batches
     def _batch(self, view, key, faces_sel):
         """Cached GPUBatch over the triangles ``faces_sel`` (index array) for ``view``."""
@@ -353,6 +381,8 @@ class GPUPartRenderer:
         for k, v in (extra or {}).items():
             if isinstance(v, int):
                 shader.uniform_int(k, v)
+            elif isinstance(v, tuple):
+                shader.uniform_float(k, v)
             else:
                 shader.uniform_sampler(k, v)
         gpu.state.face_culling_set(self.cull)
@@ -479,7 +509,9 @@ class GPUPartRenderer:
             x0, y0, x1, y1 = r
             real = self._frame[v][y0:y1, x0:x1][::-1].astype(np.float32) / 255.0
             real4 = np.concatenate([real, np.ones(real.shape[:2] + (1,), np.float32)], axis=2)
-            views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4),
+            bg = (float_texture(np.ascontiguousarray(self._background[v][y0:y1, x0:x1][::-1]))
+                  if self._background is not None else self._no_bg)
+            views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4), bg=bg,
                               vp=view_projection(cam, self.near, self.far, roi=r),
                               batch=self._batch(v, ("moving", hash(mov_faces.tobytes())), mov_faces)))
         # the static batch key is per renderer; drop it so the next part re-creates its IBO
@@ -594,7 +626,8 @@ class GPUPartRenderer:
                 V = P["views"][v]
                 x0, y0, x1, y1 = V["roi"]
                 self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
-                           {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"]})
+                           {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"],
+                            "bg": V["bg"], "bgparams": self._bg_params})
             gpu.state.depth_test_set("NONE")
         if FW * FH <= DIRECT_READ_PX:
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction

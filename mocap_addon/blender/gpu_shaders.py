@@ -85,6 +85,10 @@ def _puppet_info(mode, rigid=False):
         info.sampler(2, "FLOAT_2D", "static_zl")
         info.sampler(3, "FLOAT_2D", "real")
         info.push_constant("INT", "mask_bits")
+        # background plate of the ROI (rgb, a = known) and (weight, lo, hi, 0): a part pixel whose real
+        # colour is within lo..hi units of the known background costs up to ``weight`` more
+        info.sampler(4, "FLOAT_2D", "bg")
+        info.push_constant("VEC4", "bgparams")
         info.fragment_out(0, "VEC4", "out_terms")
     else:
         info.fragment_out(0, "VEC4", "out_zl")
@@ -128,6 +132,12 @@ void main()
   vec3 synt = (v_uvt.x < 0.0) ? v_fcol : sample_atlas(v_uvt);
   vec3 rl = texelFetch(real, p, 0).rgb;
   float e = dot(abs(synt - rl), vec3(85.0));  /* mean over RGB, 0..255 units */
+  if (bgparams.x > 0.0) {
+    vec4 bgv = texelFetch(bg, p, 0);
+    if (bgv.a > 0.5) {
+      e += bgparams.x * (1.0 - smoothstep(bgparams.y, bgparams.z, dot(abs(rl - bgv.rgb), vec3(85.0))));
+    }
+  }
   out_terms = vec4(e * vis, vis, m, 0.0);
 }
 """

@@ -117,10 +117,15 @@ def cmd_track(args, progress):
         if b < a:
             raise MocapError(f"--frames {args.frames!r}: END {b} is before START {a} (zero frames to track)")
         frames = (a, b)
+    opt = None
+    if getattr(args, "background", None) is not None:
+        if args.background < 0:
+            raise MocapError(f"--background {args.background}: the weight must be 0 (off) or positive")
+        opt = track_io.TrackOptions(background=args.background)
     take = load_take(args.take)
     open_scene(args.scene)
     rep = track_io.track_in_scene(bpy.context.scene, take, method=args.method, frame_range=frames,
-                                  apply_to_generic=args.apply_to_generic, progress=progress)
+                                  apply_to_generic=args.apply_to_generic, progress=progress, options=opt)
     _set_scene_fps(bpy.context.scene, take.fps)
     report = {"command": "track", "take": os.path.abspath(args.take)}
     report.update(rep if isinstance(rep, dict) else {})

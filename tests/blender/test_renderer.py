@@ -307,3 +307,54 @@ def test_criterion_minimal_at_true_pose_on_cycles_images(rig, artifacts):
     res = r.evaluate(np.stack([posed(true["ua"], true["fa"] + o) for o in offs]))
     assert np.argmin(res.E) == len(offs) // 2, res.E.round(2)
     assert res.E[len(offs) // 2] < 0.8 * np.median(res.E)
+
+
+def test_background_term_charges_part_pixels_that_look_like_known_background(rig):
+    """The background term (opt-in) adds ``weight`` per searched-part pixel whose real colour matches a
+    known plate pixel: E(weight) - E(0) = weight * (such pixels) / (visible part pixels), counted here on
+    the CPU from full-frame label images; near the true silhouette (plate unknown) nothing is added."""
+    from mocap_addon.background import BackgroundPlates
+    from mocap_addon.blender.gpu_render import BACKGROUND_MATCH, GPUPartRenderer
+
+    size = (200, 150)
+    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
+            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
+    rng = np.random.default_rng(6)
+    ua = rig.role_bones("upper_arm_l")
+    part = PARTS.index("upper_arm_l")
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True)
+    r.learn_textures({c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}, pose)
+    grey = np.array([90, 110, 130], np.uint8)
+    frame = {}
+    for v, c in enumerate(cams):   # the puppet at the true pose over a plain background
+        img, lab, _ = r.render(pose, v)
+        frame[c.name] = np.where(lab[..., None] > 0, img, grey)
+    plates = BackgroundPlates(cams, margin_px=3)
+    plates.update(frame, r.depth_maps(pose))
+    r.set_frame(frame)
+    P = np.repeat(pose[None], 6, 0)
+    for k in range(1, 6):  # the arm swung off its silhouette by growing amounts
+        P[k, ua[0]] = axis_angle([0, 0, 1], 0.12 * k)
+    weight = 30.0
+    E = {}
+    for w in (0.0, weight):
+        r.set_background(plates.plates if w else None, w)
+        r.begin_part(ua, pose)
+        E[w] = r.evaluate(P)
+        r.end_part()
+    expect = np.zeros(len(P))
+    for k in range(len(P)):
+        n_bg = 0
+        for v, c in enumerate(cams):
+            _, lab, _ = r.render(P[k], v)
+            known = plates.plates[c.name][..., 3] > 0.5
+            diff = np.abs(frame[c.name].astype(float) - grey).mean(axis=2)
+            n_bg += np.count_nonzero((lab == part + 1) & known & (diff <= BACKGROUND_MATCH[0]))
+        expect[k] = weight * n_bg / E[0.0].visible[k].sum()
+    got = E[weight].E - E[0.0].E
+    assert got[0] == pytest.approx(0.0, abs=0.05)           # at the true pose no part pixel is background
+    assert expect[-1] > 5.0                                  # the swung arm does cover known background
+    assert np.allclose(got, expect, atol=0.03 * weight), (got.round(2), expect.round(2))
+    with pytest.raises(Exception, match="background plate for view 'a'"):
+        r.set_background({"a": np.zeros((2, 2, 4), np.float32)}, weight)
