@@ -40,10 +40,10 @@ ALIGN = 8
 BLOCK = 16
 PAD = 2
 DIRECT_READ_PX = 256 * 256
-BACKGROUND_MATCH = (6.0, 20.0)
-"""(lo, hi) colour distance to a background plate (0..255, mean over RGB) for a full / no match."""
 """Passes up to this many framebuffer pixels are read back whole and summed on the CPU (no GPU
 reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
+BACKGROUND_MATCH = (6.0, 20.0)
+"""(lo, hi) colour distance to a background plate (0..255, mean over RGB) for a full / no match."""
 
 
 def _face_labels(vertex_parts, faces):
