@@ -44,6 +44,7 @@ DIRECT_READ_PX = 256 * 256
 reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
 BACKGROUND_MATCH = (6.0, 20.0)
 """(lo, hi) colour distance to a background plate (0..255, mean over RGB) for a full / no match."""
+_BG_OFF = (0.0, 0.0, 1.0, 0.0)  # the shader's bgparams with the background term off
 
 
 def _face_labels(vertex_parts, faces):
@@ -185,8 +186,7 @@ class GPUPartRenderer:
         self._vbo, self._corner = zip(*[self._view_vbo(None, v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
         self._frame = None
-        self._background = None
-        self._bg_params = (0.0, 0.0, 1.0, 0.0)
+        self._background, self._bg_params = None, _BG_OFF
         self._no_bg = float_texture(np.zeros((1, 1, 4), np.float32))
         self._part = None
         self._inv_rest = np.linalg.inv(rest_matrices(rig))
@@ -319,7 +319,7 @@ class GPUPartRenderer:
             a full match, above ``hi`` none (smooth in between).
         """
         if plates is None or weight <= 0:
-            self._background, self._bg_params = None, (0.0, 0.0, 1.0, 0.0)
+            self._background, self._bg_params = None, _BG_OFF
             return
         for cam in self.cameras:
             p = plates.get(cam.name)
