@@ -306,13 +306,15 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
         renderer.set_frame(images)
-        if textures is not None and index == 0:
-            textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, force=True,
-                            depth=_depth_maps(renderer, pose, root_offset))
-            renderer.set_textures(textures.textures)
-        if plates is not None and index == 0:
-            plates.update(images, _depth_maps(renderer, pose, root_offset))
-            renderer.set_background(plates.plates, opt.background)
+        if index == 0 and (textures is not None or plates is not None):
+            depth = _depth_maps(renderer, pose, root_offset)  # the pre-positioned puppet, drawn once
+            if textures is not None:
+                textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, force=True,
+                                depth=depth)
+                renderer.set_textures(textures.textures)
+            if plates is not None:
+                plates.update(images, depth)
+                renderer.set_background(plates.plates, opt.background)
         # constant-velocity prediction in parameter space
         start = {s: params[s].copy() for s in arms}
         if opt.predict and prev is not None:
