@@ -114,12 +114,15 @@ def arm_vectors(rig, pose, side):
 
 def score(rig, true_poses, poses, sides):
     """Per-frame errors and the summary of one run."""
+    from mocap_addon.angles import arm_angles
+
     rows = {}
     for s in sides:
-        el, sw, tw, flex = [], [], [], []
+        el, sw, tw, flex, rot = [], [], [], [], []
         for P, Q in zip(true_poses, poses):
             ut, et, tt = arm_vectors(rig, P, s)
             ue, ee, te = arm_vectors(rig, Q, s)
+            rot.append(abs(arm_angles(rig, Q, s)["shoulder_rotation"] - arm_angles(rig, P, s)["shoulder_rotation"]))
             el.append(abs(ee - et))
             sw.append(np.degrees(np.arccos(np.clip(ut @ ue, -1, 1))))
             tw.append(abs((te - tt + 180) % 360 - 180))
@@ -138,7 +141,10 @@ def score(rig, true_poses, poses, sides):
                    "twist_max": float(tw[obs].max()) if obs.any() else float("nan"),
                    "longest_off_run": int(longest), "diverged": bool(longest > 3),
                    "first_off_frame": int(np.argmax(bad)) + 1 if bad.any() else None,
-                   "per_frame_worst": np.round(worst, 1).tolist()}
+                   "per_frame_worst": np.round(worst, 1).tolist(),
+                   "per_frame": {"elbow": np.round(el, 1).tolist(), "swing": np.round(sw, 1).tolist(),
+                                 "twist": np.round(tw, 1).tolist(), "true_flexion": np.round(flex, 1).tolist(),
+                                 "shoulder_rotation": np.round(rot, 1).tolist()}}
     return rows
 
 
@@ -176,7 +182,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
                                             speculative=args.speculative, **extra),
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
-                       twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background)
+                       twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
+                       smooth=args.smooth, anchor=args.anchor)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
@@ -221,6 +228,10 @@ def main(argv=None):
     ap.add_argument("--no-predict", action="store_true")
     ap.add_argument("--background", type=float, default=0.0,
                     help="background term weight (TrackOptions.background; 0 = off, the thesis's criterion)")
+    ap.add_argument("--smooth", type=float, default=0.0,
+                    help="temporal prior weight (TrackOptions.smooth; 0 = off)")
+    ap.add_argument("--anchor", type=float, default=0.0,
+                    help="weight 0..1 of the first frame's texture in the criterion (TrackOptions.anchor; 0 = off)")
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: track through the true cameras instead of the calibrated ones")
     ap.add_argument("--seed", type=int, default=0)

@@ -87,6 +87,8 @@ class TrackOptions:
     torso_check_every: int = 5
     polish_evals: int = 0
     background: float = 0.0
+    smooth: float = 0.0
+    anchor: float = 0.0
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -94,7 +96,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale", "background",
+                 "scan", "step_scale", "background", "smooth", "anchor",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -207,7 +209,7 @@ def _depth_maps(renderer, pose, root_offset):
 
 
 def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_factor, root_offset,
-                 scan_stage=None):
+                 scan_stage=None, smooth=0.0):
     """One part search: the static body rendered once (``begin_part``), then the free DOFs searched.
 
     Parameters
@@ -222,7 +224,7 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     (params (5,) new array, the :class:`_Objective` (its ``best`` row), evaluations, renderer calls)
     """
     renderer.begin_part(bones, pose, mask_parts=masks, root_offset=root_offset)
-    obj = _Objective(renderer, arm, pose, params, free)
+    obj = _Objective(renderer, arm, pose, params, free, smooth)
     out, n_evals, n_calls = params.copy(), 0, 0
     f = list(free)
     if f:
@@ -244,8 +246,9 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
 class _Objective:
     """Batched criterion of a parameter subset: (K, d) -> (K,), remembering the best EvalResult row."""
 
-    def __init__(self, renderer, arm, pose, params, idx):
+    def __init__(self, renderer, arm, pose, params, idx, smooth=0.0):
         self.r, self.arm, self.pose, self.params, self.idx = renderer, arm, pose, params, list(idx)
+        self.smooth = float(smooth)
         self.best = (np.inf, None, None)
 
     def full(self, X):
@@ -256,10 +259,15 @@ class _Objective:
     def __call__(self, X):
         P = self.arm.clip(self.full(X))
         res = self.r.evaluate(self.arm.apply(self.pose, P))
-        i = int(np.argmin(res.E))
-        if res.E[i] < self.best[0]:
-            self.best = (float(res.E[i]), float(res.error[i]), float(res.occlusion_ratio[i]))
-        return res.E
+        E = res.E
+        if self.smooth > 0 and self.idx:
+            # temporal prior: quadratic in the distance from the frame's start, one initial step = smooth
+            d = (P[:, self.idx] - self.params[self.idx]) / self.arm.step[self.idx]
+            E = E + self.smooth * np.einsum("ki,ki->k", d, d)
+        i = int(np.argmin(E))
+        if E[i] < self.best[0]:
+            self.best = (float(E[i]), float(res.error[i]), float(res.occlusion_ratio[i]))
+        return E
 
 
 def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions | None = None,
@@ -312,6 +320,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, force=True,
                                 depth=depth)
                 renderer.set_textures(textures.textures)
+                if opt.anchor > 0 and hasattr(renderer, "set_anchor"):
+                    renderer.set_anchor(textures.textures, opt.anchor)
             if plates is not None:
                 plates.update(images, depth)
                 renderer.set_background(plates.plates, opt.background)
@@ -353,7 +363,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
                                       + (s == "r")})
                 cur[s], obj, ne, nc = _search_part(renderer, a, pose, cur[s], free, bones, masks, so,
-                                                   opt.step_scale, root_offset, stage if opt.scan else None)
+                                                   opt.step_scale, root_offset, stage if opt.scan else None,
+                                                   opt.smooth)
                 n_evals += ne
                 n_calls += nc
                 pose = a.apply(pose, cur[s])[0]

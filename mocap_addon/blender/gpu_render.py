@@ -44,7 +44,7 @@ DIRECT_READ_PX = 256 * 256
 reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
 BACKGROUND_MATCH = (6.0, 20.0)
 """(lo, hi) colour distance to a background plate (0..255, mean over RGB) for a full / no match."""
-_BG_OFF = (0.0, 0.0, 1.0, 0.0)  # the shader's bgparams with the background term off
+_BG_OFF = (0.0, 0.0, 1.0)  # the shader's bgparams.xyz with the background term off
 
 
 def _face_labels(vertex_parts, faces):
@@ -178,12 +178,15 @@ class GPUPartRenderer:
         self._bidx, self._bw = bidx, bw
         self._variant = "_rigid" if rigid else ""
         self._fmt = gpu.types.GPUVertFormat()
-        for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1), ("uvt", 2), ("fcol", 3)):
+        for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1), ("uvt", 2), ("fcol", 3), ("uvt2", 2),
+                        ("fcol2", 3)):
             self._fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
         self._ibo_cache = {}
         self._targets = {}
         self.textures = None
-        self._vbo, self._corner = zip(*[self._view_vbo(None, v) for v in range(len(self.cameras))])
+        self.anchor, self.anchor_weight = None, 0.0
+        self._atlas_row0 = [[], []]
+        self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
         self._frame = None
         self._background, self._bg_params = None, _BG_OFF
@@ -197,40 +200,49 @@ class GPUPartRenderer:
         self._quad = gpu.types.GPUBatch(type="TRI_STRIP", buf=qv)
 
     # ------------------------------------------------------------------ textures and frames
-    def _view_vbo(self, ts, view):
-        """Indexed geometry of one view: a vertex per distinct (mesh vertex, texture source, label).
+    def _view_vbo(self, view):
+        """Indexed geometry of one view: a vertex per distinct (mesh vertex, texture source, anchor
+        texture source, label), from :attr:`textures` and :attr:`anchor` (either may be None).
 
         Returns (GPUVertBuf, (F, 3) int32 corner -> buffer index)."""
         import gpu
 
         F = self.n_faces
-        src = np.full(F, -1) if ts is None else ts.sources(view)
-        # one int64 key per corner (mesh vertex, texture source, label); 1-D unique is ~10x faster
+        sets = (self.textures, self.anchor)
+        src = [np.full(F, -1) if ts is None else ts.sources(view) for ts in sets]
+        # one int64 key per corner (mesh vertex, texture sources, label); 1-D unique is ~10x faster
         n_src = len(self.cameras) + 1
         n_lab = int(self.face_label.max()) + 1
-        key = (self.faces.ravel().astype(np.int64) * n_src + np.repeat(src + 1, 3)) * n_lab + np.repeat(self.face_label, 3)
+        key = ((self.faces.ravel().astype(np.int64) * n_src + np.repeat(src[0] + 1, 3)) * n_src
+               + np.repeat(src[1] + 1, 3)) * n_lab + np.repeat(self.face_label, 3)
         uniq, inv = np.unique(key, return_inverse=True)
         vlab = uniq % n_lab
-        vsrc = (uniq // n_lab) % n_src - 1
-        vid = uniq // (n_lab * n_src)
+        vsrc = [(uniq // (n_lab * n_src)) % n_src - 1, (uniq // n_lab) % n_src - 1]
+        vid = uniq // (n_lab * n_src * n_src)
         n = len(uniq)
-        uvt = np.full((n, 2), -1.0, np.float32)
-        fcol = np.full((n, 3), 0.5, np.float32)
-        if ts is not None:
-            fcol[:] = ts.part_color[vlab]
-            for c in np.unique(vsrc[vsrc >= 0]):
-                sel = np.flatnonzero(vsrc == c)
-                uv = ts.uv[c][vid[sel]]  # OpenCV pixels in camera c's frame
-                h = ts.images[c].shape[0]
-                uvt[sel, 0] = uv[:, 0] + 0.5 + PAD
-                uvt[sel, 1] = self._atlas_row0[c] + PAD + h - uv[:, 1] - 0.5
+        uvts, fcols = [], []
+        for j, ts in enumerate(sets):
+            uvt = np.full((n, 2), -1.0, np.float32)
+            fcol = np.full((n, 3), 0.5, np.float32)
+            if ts is not None:
+                fcol[:] = ts.part_color[vlab]
+                for c in np.unique(vsrc[j][vsrc[j] >= 0]):
+                    sel = np.flatnonzero(vsrc[j] == c)
+                    uv = ts.uv[c][vid[sel]]  # OpenCV pixels in camera c's frame
+                    h = ts.images[c].shape[0]
+                    uvt[sel, 0] = uv[:, 0] + 0.5 + PAD
+                    uvt[sel, 1] = self._atlas_row0[j][c] + PAD + h - uv[:, 1] - 0.5
+            uvts.append(uvt)
+            fcols.append(fcol)
         vbo = gpu.types.GPUVertBuf(self._fmt, n)
         vbo.attr_fill("pos", np.ascontiguousarray(self.rig.verts[vid], np.float32))
         vbo.attr_fill("bidx", np.ascontiguousarray(self._bidx[vid]))
         vbo.attr_fill("bw", np.ascontiguousarray(self._bw[vid]))
         vbo.attr_fill("label", (vlab + 1).astype(np.float32))
-        vbo.attr_fill("uvt", uvt)
-        vbo.attr_fill("fcol", fcol)
+        vbo.attr_fill("uvt", uvts[0])
+        vbo.attr_fill("fcol", fcols[0])
+        vbo.attr_fill("uvt2", uvts[1])
+        vbo.attr_fill("fcol2", fcols[1])
         return vbo, inv.reshape(F, 3).astype(np.int32)
 
     def learn_textures(self, images, pose, frame=0, root_offset=None, tol=0.01):
@@ -243,30 +255,55 @@ class GPUPartRenderer:
         self.set_textures(ts)
         return ts
 
-    def set_textures(self, textures) -> None:
-        """Install a :class:`mocap_addon.texture.TextureSet` (learned in the same camera order)."""
+    def _check_textures(self, textures, what="textures"):
         if len(textures.images) != len(self.cameras):
-            raise MocapError(f"textures were learned for {len(textures.images)} cameras, the renderer has "
+            raise MocapError(f"{what} were learned for {len(textures.images)} cameras, the renderer has "
                              f"{len(self.cameras)}")
-        imgs = [np.pad(np.asarray(i)[::-1, :, :3], ((PAD, PAD), (PAD, PAD), (0, 0)), mode="edge") for i in
-                textures.images]
-        W = max(i.shape[1] for i in imgs)
-        H = sum(i.shape[0] for i in imgs)
-        atlas = np.zeros((H, W, 4), np.float32)
-        atlas[..., 3] = 1.0
-        row0, r = [], 0
-        for i in imgs:  # stacked bottom-up in GL order: camera c at rows [row0_c, row0_c + h + 2 PAD)
-            row0.append(r)
-            atlas[r:r + i.shape[0], :i.shape[1], :3] = i / 255.0
-            r += i.shape[0]
-        self._atlas_row0 = row0
-        self._atlas = self._mipmapped_texture(atlas) if self.mipmaps else float_texture(atlas)
         if textures.face_visible.shape[1] != self.n_faces:
-            raise MocapError(f"textures were learned on {textures.face_visible.shape[1]} triangles, the renderer "
+            raise MocapError(f"{what} were learned on {textures.face_visible.shape[1]} triangles, the renderer "
                              f"draws {self.n_faces}; learn them with renderer.learn_textures() or pass "
                              f"renderer.faces to texture.learn_textures()")
+
+    def set_textures(self, textures) -> None:
+        """Install a :class:`mocap_addon.texture.TextureSet` (learned in the same camera order)."""
+        self._check_textures(textures)
         self.textures = textures
-        self._vbo, self._corner = zip(*[self._view_vbo(textures, v) for v in range(len(self.cameras))])
+        self._install()
+
+    def set_anchor(self, textures, weight) -> None:
+        """Beyond the thesis: a second, fixed texture set (e.g. the first frame's) that the criterion
+        also compares with, against the drift of textures re-learned at the tracked pose.
+
+        The per-pixel error becomes ``(1 - weight) |synt - real| + weight |synt_anchor - real|``.
+        ``textures`` None or ``weight`` 0 switches it off; 0 <= weight <= 1."""
+        if not 0.0 <= float(weight) <= 1.0:
+            raise MocapError(f"anchor weight must be between 0 and 1, got {weight}")
+        if textures is None or float(weight) == 0.0:
+            self.anchor, self.anchor_weight = None, 0.0
+        else:
+            self._check_textures(textures, "anchor textures")
+            self.anchor, self.anchor_weight = textures, float(weight)
+        if self.textures is not None:
+            self._install()
+
+    def _install(self):
+        """Upload the atlas (the texture set's images, then the anchor's) and rebuild the view buffers."""
+        sets = [ts for ts in (self.textures, self.anchor) if ts is not None]
+        imgs = [[np.pad(np.asarray(i)[::-1, :, :3], ((PAD, PAD), (PAD, PAD), (0, 0)), mode="edge")
+                 for i in ts.images] for ts in sets]
+        W = max(i.shape[1] for g in imgs for i in g)
+        H = sum(i.shape[0] for g in imgs for i in g)
+        atlas = np.zeros((H, W, 4), np.float32)
+        atlas[..., 3] = 1.0
+        row0, r = [[], []], 0
+        for j, g in enumerate(imgs):  # stacked bottom-up in GL order: camera c at rows [row0_c, row0_c + h + 2 PAD)
+            for i in g:
+                row0[j].append(r)
+                atlas[r:r + i.shape[0], :i.shape[1], :3] = i / 255.0
+                r += i.shape[0]
+        self._atlas_row0 = row0
+        self._atlas = self._mipmapped_texture(atlas) if self.mipmaps else float_texture(atlas)
+        self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._ibo_cache.clear()  # batches hold the old texture buffers
 
     def _mipmapped_texture(self, atlas):
@@ -327,7 +364,7 @@ class GPUPartRenderer:
                 raise MocapError(f"background plate for view {cam.name!r} is missing or not "
                                  f"{cam.size[0]}x{cam.size[1]}x4")
         self._background = [plates[c.name] for c in self.cameras]
-        self._bg_params = (float(weight), float(match[0]), float(match[1]), 0.0)
+        self._bg_params = (float(weight), float(match[0]), float(match[1]))
 
     # ------------------------------------------------------------------ batches
     def _batch(self, view, key, faces_sel):
@@ -627,7 +664,7 @@ class GPUPartRenderer:
                 x0, y0, x1, y1 = V["roi"]
                 self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
                            {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"],
-                            "bg": V["bg"], "bgparams": self._bg_params})
+                            "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,)})
             gpu.state.depth_test_set("NONE")
         if FW * FH <= DIRECT_READ_PX:
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction

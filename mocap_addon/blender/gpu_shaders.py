@@ -8,7 +8,7 @@ Conventions shared with ``gpu_render``:
   rows of bone ``b``'s (3 x 4) skinning matrix; texel ``3 B + v`` holds view ``v``'s window shift
   ``(dx, dy)`` (framebuffer = ROI window coordinates + shift), texel ``3 B + 2 v + 1`` the valid
   framebuffer rectangle ``(x0, y0, x1, y1)`` of that hypothesis' tile.
-* Atlas texture coordinates ``uvt`` are continuous texel coordinates (texel centre at i + 0.5, GL
+* Atlas texture coordinates ``uvt`` (and ``uvt2``, the anchor texture's) are continuous texel coordinates (texel centre at i + 0.5, GL
   row 0 = atlas bottom); ``uvt.x < 0`` selects the per-vertex fallback colour.
 * ``static_zl`` (RGBA32F): r = camera depth z of the static body (1e30 = empty), g = label.
 """
@@ -60,6 +60,8 @@ def _puppet_info(mode, rigid=False):
     iface = gpu.types.GPUStageInterfaceInfo(f"mocap_puppet_{mode}{'_rigid' if rigid else ''}_iface")
     iface.smooth("VEC2", "v_uvt")
     iface.smooth("VEC3", "v_fcol")
+    iface.smooth("VEC2", "v_uvt2")
+    iface.smooth("VEC3", "v_fcol2")
     iface.smooth("FLOAT", "v_z")
     iface.flat("FLOAT", "v_label")
     iface.flat("VEC4", "v_rect")
@@ -73,6 +75,8 @@ def _puppet_info(mode, rigid=False):
     info.vertex_in(3, "FLOAT", "label")
     info.vertex_in(4, "VEC2", "uvt")
     info.vertex_in(5, "VEC3", "fcol")
+    info.vertex_in(6, "VEC2", "uvt2")
+    info.vertex_in(7, "VEC3", "fcol2")
     info.vertex_out(iface)
     info.sampler(0, "FLOAT_2D", "bones")
     info.sampler(1, "FLOAT_2D", "atlas")
@@ -85,8 +89,9 @@ def _puppet_info(mode, rigid=False):
         info.sampler(2, "FLOAT_2D", "static_zl")
         info.sampler(3, "FLOAT_2D", "real")
         info.push_constant("INT", "mask_bits")
-        # background plate of the ROI (rgb, a = known) and (weight, lo, hi, 0): a part pixel whose real
-        # colour is within lo..hi units of the known background costs up to ``weight`` more
+        # background plate of the ROI (rgb, a = known) and bgparams = (weight, lo, hi, anchor): a part
+        # pixel whose real colour is within lo..hi units of the known background costs up to ``weight``
+        # more; ``anchor`` in 0..1 mixes in the error against the anchor texture (uvt2 / fcol2)
         info.sampler(4, "FLOAT_2D", "bg")
         info.push_constant("VEC4", "bgparams")
         info.fragment_out(0, "VEC4", "out_terms")
@@ -113,6 +118,8 @@ void main()
   gl_ClipDistance[3] = rect.w * c.w - fbw.y;
   v_uvt = uvt;
   v_fcol = fcol;
+  v_uvt2 = uvt2;
+  v_fcol2 = fcol2;
   v_z = c.w;
   v_label = label;
   v_rect = rect;
@@ -132,6 +139,10 @@ void main()
   vec3 synt = (v_uvt.x < 0.0) ? v_fcol : sample_atlas(v_uvt);
   vec3 rl = texelFetch(real, p, 0).rgb;
   float e = dot(abs(synt - rl), vec3(85.0));  /* mean over RGB, 0..255 units */
+  if (bgparams.w > 0.0) {
+    vec3 synt2 = (v_uvt2.x < 0.0) ? v_fcol2 : sample_atlas(v_uvt2);
+    e = mix(e, dot(abs(synt2 - rl), vec3(85.0)), bgparams.w);
+  }
   if (bgparams.x > 0.0) {
     vec4 bgv = texelFetch(bg, p, 0);
     if (bgv.a > 0.5) {

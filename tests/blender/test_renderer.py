@@ -358,3 +358,48 @@ def test_background_term_charges_part_pixels_that_look_like_known_background(rig
     assert np.allclose(got, expect, atol=0.03 * weight), (got.round(2), expect.round(2))
     with pytest.raises(Exception, match="background plate for view 'a'"):
         r.set_background({"a": np.zeros((2, 2, 4), np.float32)}, weight)
+
+
+def test_anchor_texture_mixes_the_two_texture_errors(rig):
+    """The anchor term (opt-in) compares each part pixel with a second, fixed texture set too:
+    the error becomes (1 - w) |synt - real| + w |synt_anchor - real|, so at w = 1 the criterion is
+    the anchor set's own criterion and at w = 0.5 the mean of the two, hypothesis by hypothesis."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (200, 150)
+    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
+            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
+    rng = np.random.default_rng(7)
+    ua = rig.role_bones("upper_arm_l")
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True)
+
+    def noise():
+        return {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
+
+    ts_a = r.learn_textures(noise(), pose)
+    frame = {}
+    for v, c in enumerate(cams):   # the real frame: set A's puppet over a plain background
+        img, lab, _ = r.render(pose, v)
+        frame[c.name] = np.where(lab[..., None] > 0, img, np.uint8(100))
+    ts_b = r.learn_textures(noise(), pose)   # the "recent" set: unrelated colours
+    r.set_frame(frame)
+    P = np.repeat(pose[None], 4, 0)
+    for k in range(1, 4):
+        P[k, ua[0]] = axis_angle([0, 0, 1], 0.1 * k)
+
+    def crit(textures, anchor=None, w=0.0):
+        r.set_textures(textures)
+        r.set_anchor(anchor, w)
+        r.begin_part(ua, pose)
+        res = r.evaluate(P)
+        r.end_part()
+        return res
+
+    ea, eb = crit(ts_a).error, crit(ts_b).error
+    assert ea[0] < 2.0 and eb[0] > 30.0                      # A is the frame's texture, B is not
+    assert np.allclose(crit(ts_b, ts_a, 1.0).error, ea, atol=0.05)
+    assert np.allclose(crit(ts_b, ts_a, 0.5).error, 0.5 * (ea + eb), atol=0.05)
+    assert np.allclose(crit(ts_b, None, 0.5).error, eb, atol=1e-6)   # no anchor set: off
+    with pytest.raises(Exception, match="anchor weight"):
+        r.set_anchor(ts_a, 1.5)
