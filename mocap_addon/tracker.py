@@ -69,6 +69,16 @@ class TrackOptions:
         bench/tracker.py (4 seeds) 40 halved the left arm's errors, but on the 160x120 clip of
         tests/blender/test_track_gpu.py it lost the right arm (README). Used when the renderer has
         ``set_background`` and ``depth_maps`` (the GPU renderer).
+    anchor : float in 0..1, beyond the thesis: weight of a fixed *anchor* texture, the first frame's
+        (learned at the pre-positioned pose), in the criterion: each part pixel's error is
+        ``(1 - anchor) |synt - real| + anchor |synt_anchor - real|``. The textures re-learned at the
+        tracked pose follow shading and newly visible surfaces but carry every error forward (the
+        estimate drifts); the anchor does not drift (online + offline information, as in keyframe
+        trackers). 0 = off (the thesis). Used when the renderer has ``set_anchor`` (the GPU renderer).
+    smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
+        hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
+        barely show (the shoulder twist against the forearm twist of a straight arm) keep their
+        predicted value instead of wandering. 0 = off.
     torso_check_every : int, measure the torso criterion every N frames (it costs a full render).
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
         first-frame value (and ``torso_warn_min`` more intensity units).
@@ -107,6 +117,11 @@ class TrackOptions:
                 raise MocapError(f"tracking.arms: {a!r} is not 'l' or 'r'")
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
+        for k, lo, hi in (("anchor", 0.0, 1.0), ("smooth", 0.0, None), ("background", 0.0, None)):
+            v = d.get(k, 0.0)
+            if not isinstance(v, (int, float)) or v < lo or (hi is not None and v > hi):
+                raise MocapError(f"tracking.{k}: {v!r} must be a number " + (f"in {lo}..{hi}" if hi is not None
+                                 else f">= {lo}") + " (0 = off)", where=f"tracking.{k}")
         return cls(arms=arms, search=search, dofs=dofs, **d)
 
 

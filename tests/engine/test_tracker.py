@@ -139,3 +139,32 @@ def test_scan_start_jumps_only_to_a_clearly_better_grid_point():
     assert np.allclose(x, x0)
     # stages without a grid cost nothing
     assert _scan_start(obj, x0[:1], (0,), "upper_arm", lo[:1], hi[:1])[1] == 0
+
+
+def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig):
+    """``TrackOptions.smooth``: the objective is the renderer's criterion plus
+    ``smooth * sum(((x - x_start) / step)^2)`` over the searched DOFs, so a flat criterion (a twist the
+    images do not show) keeps the frame's start instead of wandering."""
+    from mocap_addon.criterion import EvalResult
+    from mocap_addon.tracker import _Objective
+
+    class Flat:
+        def evaluate(self, poses):
+            K = len(poses)
+            one = np.ones((K, 1), np.int64)
+            return EvalResult(E=np.full(K, 3.0), error=np.full(K, 3.0), visible=one, unoccluded=one,
+                              error_sum=3.0 * one, occlusion_ratio=np.ones(K), low_confidence=np.zeros(K, bool))
+
+    arm = ArmDofs(sample_rig, "l")
+    start = np.radians([10.0, 5.0, -20.0, 60.0, 15.0])
+    idx = [3, 4]
+    X = start[idx] + np.radians([[0.0, 0.0], [12.0, 0.0], [0.0, -50.0]])
+    obj = _Objective(Flat(), arm, identity_pose(sample_rig), start, idx, smooth=2.0)
+    steps = arm.step[idx]
+    expect = 3.0 + 2.0 * (((X - start[idx]) / steps) ** 2).sum(axis=1)
+    assert np.allclose(obj(X), expect)
+    assert np.allclose(_Objective(Flat(), arm, identity_pose(sample_rig), start, idx)(X), 3.0)
+    assert TrackOptions.from_dict({"smooth": 1.5, "anchor": 0.3}).smooth == 1.5
+    for bad in ({"anchor": 1.2}, {"smooth": -1}, {"anchor": "high"}):
+        with pytest.raises(MocapError, match=f"tracking.{next(iter(bad))}"):
+            TrackOptions.from_dict(bad)
