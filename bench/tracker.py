@@ -155,7 +155,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
     from mocap_addon.blender.gpu_render import GPUPartRenderer
     from mocap_addon.texture import TextureLearner
     from mocap_addon.progress import drive
-    from mocap_addon.tracker import TrackOptions, track
+    from mocap_addon.tracker import DEFAULT_ANCHOR, TrackOptions, track
 
     if args.scale != 1.0:   # track on downscaled frames (K scales with them)
         cams = [c.scaled(args.scale) for c in cams]
@@ -183,7 +183,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
-                       smooth=args.smooth, anchor=args.anchor)
+                       smooth=args.smooth, anchor=DEFAULT_ANCHOR if args.anchor is None else args.anchor)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
@@ -230,8 +230,9 @@ def main(argv=None):
                     help="background term weight (TrackOptions.background; 0 = off, the thesis's criterion)")
     ap.add_argument("--smooth", type=float, default=0.0,
                     help="temporal prior weight (TrackOptions.smooth; 0 = off)")
-    ap.add_argument("--anchor", type=float, default=0.0,
-                    help="weight 0..1 of the first frame's texture in the criterion (TrackOptions.anchor; 0 = off)")
+    ap.add_argument("--anchor", type=float, default=None,
+                    help="weight 0..1 of the first frame's texture in the criterion (TrackOptions.anchor; default "
+                         "the tracker's DEFAULT_ANCHOR; 0 = off, the thesis's criterion)")
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: track through the true cameras instead of the calibrated ones")
     ap.add_argument("--seed", type=int, default=0)
@@ -246,6 +247,9 @@ def main(argv=None):
     from mocap_addon.skeleton import identity_pose
 
     w, h = (int(x) for x in args.size.split("x"))
+    from mocap_addon.tracker import DEFAULT_ANCHOR
+    log(f"criterion: anchor texture weight {DEFAULT_ANCHOR if args.anchor is None else args.anchor}, background "
+        f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]

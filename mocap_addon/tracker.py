@@ -35,6 +35,12 @@ TRACK_SEARCH_DEFAULTS = {"method": "sa", "max_evals": 60, "t_scale": 0.15, "n_te
 start is already close), most of the budget left to the T = 0 polish (bench/tracker.py)."""
 
 
+DEFAULT_ANCHOR = 0.3
+"""Default weight of the first frame's texture in the criterion (``TrackOptions.anchor``): on
+bench/tracker.py (4 annealing seeds) 0.3 cut the left arm's mean elbow error from 24.6 to 6.1 deg;
+0.2 and 0.5 did less (README)."""
+
+
 @dataclass
 class TrackOptions:
     """Tracker settings (parsable from a take file, see :meth:`from_dict`).
@@ -74,7 +80,8 @@ class TrackOptions:
         ``(1 - anchor) |synt - real| + anchor |synt_anchor - real|``. The textures re-learned at the
         tracked pose follow shading and newly visible surfaces but carry every error forward (the
         estimate drifts); the anchor does not drift (online + offline information, as in keyframe
-        trackers). 0 = off (the thesis). Used when the renderer has ``set_anchor`` (the GPU renderer).
+        trackers). 0 = off (the thesis); default :data:`DEFAULT_ANCHOR`. Used when the renderer has
+        ``set_anchor`` (the GPU renderer).
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -98,7 +105,7 @@ class TrackOptions:
     polish_evals: int = 0
     background: float = 0.0
     smooth: float = 0.0
-    anchor: float = 0.0
+    anchor: float = DEFAULT_ANCHOR
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 

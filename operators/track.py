@@ -69,6 +69,10 @@ class MOCAP_OT_track(bpy.types.Operator):
     max_evals: bpy.props.IntProperty(name="Evaluations per part", default=60, min=10, max=5000,
                                      description="Criterion evaluations per body part and frame")
     predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)
+    anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.3,  # tracker.DEFAULT_ANCHOR min=0.0, max=1.0,
+                                    description="Weight of the first frame's texture in the image criterion, "
+                                                "against drift of the textures re-learned every frame "
+                                                "(0 = the thesis's criterion)")
 
     _timer = None
     _gen = None
@@ -91,7 +95,8 @@ class MOCAP_OT_track(bpy.types.Operator):
         take = take_from_scene(context.scene)
         from ..mocap_addon.tracker import TRACK_SEARCH_DEFAULTS
         opt = TrackOptions(search=AnnealOptions(**{**TRACK_SEARCH_DEFAULTS, "method": self.method,
-                                                   "max_evals": self.max_evals}), predict=self.predict)
+                                                   "max_evals": self.max_evals}), predict=self.predict,
+                           anchor=self.anchor)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

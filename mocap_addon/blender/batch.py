@@ -102,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--background", type=float, default=None, metavar="W",
                    help="experimental: weight of a background term (intensity units per part pixel that looks "
                         "like the background learned so far); default 0 = off, the thesis's criterion")
+    t.add_argument("--anchor", type=float, default=None, metavar="W",
+                   help="weight 0..1 of the first frame's texture in the criterion, against drift (default: "
+                        "the tracker's, see README; 0 = the thesis's criterion)")
 
     e = sub.add_parser("export", help="export the tracked action as BVH or FBX")
     common(e)

@@ -117,11 +117,16 @@ def cmd_track(args, progress):
         if b < a:
             raise MocapError(f"--frames {args.frames!r}: END {b} is before START {a} (zero frames to track)")
         frames = (a, b)
-    opt = None
+    over = {}
     if getattr(args, "background", None) is not None:
         if args.background < 0:
             raise MocapError(f"--background {args.background}: the weight must be 0 (off) or positive")
-        opt = track_io.TrackOptions(background=args.background)
+        over["background"] = args.background
+    if getattr(args, "anchor", None) is not None:
+        if not 0.0 <= args.anchor <= 1.0:
+            raise MocapError(f"--anchor {args.anchor}: the weight must be between 0 (off) and 1")
+        over["anchor"] = args.anchor
+    opt = track_io.TrackOptions(**over) if over else None
     take = load_take(args.take)
     open_scene(args.scene)
     rep = track_io.track_in_scene(bpy.context.scene, take, method=args.method, frame_range=frames,

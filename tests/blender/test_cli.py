@@ -187,13 +187,15 @@ def test_tracked_blend_holds_the_architecture_contents(tracked, job, res):
     assert any(".L" in b for b in subj["keyed_bones"]) and any(".R" in b for b in subj["keyed_bones"])
 
 
-def test_track_with_the_background_term(built, job, res):
+def test_track_with_the_background_term_and_anchor_weight(built, job, res):
     out, _ = built
     r = C.run_cli(["track", "--scene", out / "subject.blend", "--take", job / "take.json", "--frames", "1:3",
-                   "--background", "40", "--out", out / "tracked_bg.blend", "--report", out / "report_bg.json"], res)
+                   "--background", "40", "--anchor", "0.5", "--out", out / "tracked_bg.blend", "--report",
+                   out / "report_bg.json"], res)
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.load(open(out / "report_bg.json"))
     assert rep["tracking"]["background_weight"] == 40.0 and rep["tracking"]["frames_tracked"] == 3
+    assert rep["tracking"]["anchor_weight"] == 0.5
 
 
 def test_track_apply_to_generic_keys_the_generic_rig(built, job, res):
@@ -352,6 +354,7 @@ def test_frames_outside_the_take(frames, needles, job, built, res, tmp_path):
     (["build-model", "--out", "s.blend"], ["required", "--capture"]),
     (["track", "--take", "t.json", "--out", "t.blend", "--method", "magic"], ["--method", "magic"]),
     (["track", "--take", "t.json", "--out", "t.blend", "--background", "-1"], ["--background -1", "0 (off) or positive"]),
+    (["track", "--take", "t.json", "--out", "t.blend", "--anchor", "1.5"], ["--anchor 1.5", "between 0 (off) and 1"]),
     (["export", "--scene", "x.blend"], ["required", "--out"]),
 ])
 def test_bad_command_line_exit_2(argv, needles, res, tmp_path):
