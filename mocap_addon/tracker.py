@@ -37,8 +37,8 @@ start is already close), most of the budget left to the T = 0 polish (bench/trac
 
 DEFAULT_ANCHOR = 0.3
 """Default weight of the first frame's texture in the criterion (``TrackOptions.anchor``): on
-bench/tracker.py (4 annealing seeds) 0.3 cut the left arm's mean elbow error from 24.6 to 6.1 deg;
-0.2 and 0.5 did less (README)."""
+bench/tracker.py (4 annealing seeds) 0.3 cut the left arm's mean elbow error from 24.6 to 6.1 deg and
+the right arm's from 10.3 to 7.6 deg; 0.2, 0.4 and 0.5 gave a higher sum of the two (README)."""
 
 
 @dataclass
