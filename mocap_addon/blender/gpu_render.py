@@ -223,7 +223,7 @@ class GPUPartRenderer:
         uvts, fcols = [], []
         for j, ts in enumerate(sets):
             uvt = np.full((n, 2), -1.0, np.float32)
-            fcol = np.full((n, 3), 0.5, np.float32)
+            fcol = np.full((n, 3), 0.5, np.float32)   # fallback colour: the part's mean
             if ts is not None:
                 fcol[:] = ts.part_color[vlab]
                 for c in np.unique(vsrc[j][vsrc[j] >= 0]):
@@ -241,7 +241,7 @@ class GPUPartRenderer:
         vbo.attr_fill("label", (vlab + 1).astype(np.float32))
         vbo.attr_fill("uvt", uvts[0])
         vbo.attr_fill("fcol", fcols[0])
-        vbo.attr_fill("uvt2", uvts[1])
+        vbo.attr_fill("uvt2", uvts[1])   # read by the anchor shader variant only
         vbo.attr_fill("fcol2", fcols[1])
         return vbo, inv.reshape(F, 3).astype(np.int32)
 
@@ -653,7 +653,7 @@ class GPUPartRenderer:
             rects[:, v] = np.where(empty, 0.0, np.concatenate([lo, hi], axis=1))
         data = self._data_texture(S, shifts, rects)
         t = self._pass_target("tiles", FW, FH)
-        sh = gpu_shaders.get("crit" + self._variant)
+        sh = gpu_shaders.get("crit" + self._variant + ("_anchor" if self.anchor is not None else ""))
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, FW, FH)
             t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)

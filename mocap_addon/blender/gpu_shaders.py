@@ -52,16 +52,19 @@ vec3 sample_atlas(vec2 t)
 """
 
 
-def _puppet_info(mode, rigid=False):
+def _puppet_info(mode, rigid=False, anchor=False):
     """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
-    ``rigid``: skin by the first (dominant) bone only."""
+    ``rigid``: skin by the first (dominant) bone only; ``anchor`` ('crit' only): also compare with the
+    anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it)."""
     import gpu
 
-    iface = gpu.types.GPUStageInterfaceInfo(f"mocap_puppet_{mode}{'_rigid' if rigid else ''}_iface")
+    iface = gpu.types.GPUStageInterfaceInfo(
+        f"mocap_puppet_{mode}{'_rigid' if rigid else ''}{'_anchor' if anchor else ''}_iface")
     iface.smooth("VEC2", "v_uvt")
     iface.smooth("VEC3", "v_fcol")
-    iface.smooth("VEC2", "v_uvt2")
-    iface.smooth("VEC3", "v_fcol2")
+    if anchor:
+        iface.smooth("VEC2", "v_uvt2")
+        iface.smooth("VEC3", "v_fcol2")
     iface.smooth("FLOAT", "v_z")
     iface.flat("FLOAT", "v_label")
     iface.flat("VEC4", "v_rect")
@@ -69,14 +72,17 @@ def _puppet_info(mode, rigid=False):
     info = gpu.types.GPUShaderCreateInfo()
     if rigid:
         info.define("RIGID")
+    if anchor:
+        info.define("ANCHOR")
     info.vertex_in(0, "VEC3", "pos")
     info.vertex_in(1, "VEC4", "bidx")
     info.vertex_in(2, "VEC4", "bw")
     info.vertex_in(3, "FLOAT", "label")
     info.vertex_in(4, "VEC2", "uvt")
     info.vertex_in(5, "VEC3", "fcol")
-    info.vertex_in(6, "VEC2", "uvt2")
-    info.vertex_in(7, "VEC3", "fcol2")
+    if anchor:
+        info.vertex_in(6, "VEC2", "uvt2")
+        info.vertex_in(7, "VEC3", "fcol2")
     info.vertex_out(iface)
     info.sampler(0, "FLOAT_2D", "bones")
     info.sampler(1, "FLOAT_2D", "atlas")
@@ -91,7 +97,7 @@ def _puppet_info(mode, rigid=False):
         info.push_constant("INT", "mask_bits")
         # background plate of the ROI (rgb, a = known) and bgparams = (weight, lo, hi, anchor): a part
         # pixel whose real colour is within lo..hi units of the known background costs up to ``weight``
-        # more; ``anchor`` in 0..1 mixes in the error against the anchor texture (uvt2 / fcol2)
+        # more; ``anchor`` in 0..1 mixes in the error against the anchor texture (uvt2 / fcol2; ANCHOR variant)
         info.sampler(4, "FLOAT_2D", "bg")
         info.push_constant("VEC4", "bgparams")
         info.fragment_out(0, "VEC4", "out_terms")
@@ -118,8 +124,10 @@ void main()
   gl_ClipDistance[3] = rect.w * c.w - fbw.y;
   v_uvt = uvt;
   v_fcol = fcol;
+#ifdef ANCHOR
   v_uvt2 = uvt2;
   v_fcol2 = fcol2;
+#endif
   v_z = c.w;
   v_label = label;
   v_rect = rect;
@@ -139,10 +147,12 @@ void main()
   vec3 synt = (v_uvt.x < 0.0) ? v_fcol : sample_atlas(v_uvt);
   vec3 rl = texelFetch(real, p, 0).rgb;
   float e = dot(abs(synt - rl), vec3(85.0));  /* mean over RGB, 0..255 units */
-  if (bgparams.w > 0.0) {
+#ifdef ANCHOR
+  {
     vec3 synt2 = (v_uvt2.x < 0.0) ? v_fcol2 : sample_atlas(v_uvt2);
     e = mix(e, dot(abs(synt2 - rl), vec3(85.0)), bgparams.w);
   }
+#endif
   if (bgparams.x > 0.0) {
     vec4 bgv = texelFetch(bg, p, 0);
     if (bgv.a > 0.5) {
@@ -232,11 +242,14 @@ void main()
 
 _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_info("crit"),
              "static_rigid": lambda: _puppet_info("static", True), "crit_rigid": lambda: _puppet_info("crit", True),
+             "crit_anchor": lambda: _puppet_info("crit", anchor=True),
+             "crit_rigid_anchor": lambda: _puppet_info("crit", True, anchor=True),
              "reduce": _reduce_info, "flat": _flat_info}
 
 
 def get(name):
-    """The cached ``GPUShader`` ``name`` ('static', 'crit', '..._rigid', 'reduce', 'flat'), created on first use."""
+    """The cached ``GPUShader`` ``name`` ('static', 'crit', '..._rigid', 'crit..._anchor', 'reduce', 'flat'),
+    created on first use."""
     import gpu
 
     sh = _CACHE.get(name)
