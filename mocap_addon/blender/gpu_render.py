@@ -47,6 +47,22 @@ BACKGROUND_MATCH = (6.0, 20.0)
 _BG_OFF = (0.0, 0.0, 1.0)  # the shader's bgparams.xyz with the background term off
 
 
+def _stack_images(images):
+    """Texture atlas of a texture set's images: (H, W, 4) float32 (GL order, row 0 = bottom) and the
+    first atlas row of each camera's image (camera c at rows ``[row0_c, row0_c + h + 2 PAD)``)."""
+    imgs = [np.pad(np.asarray(i)[::-1, :, :3], ((PAD, PAD), (PAD, PAD), (0, 0)), mode="edge") for i in images]
+    W = max(i.shape[1] for i in imgs)
+    H = sum(i.shape[0] for i in imgs)
+    atlas = np.zeros((H, W, 4), np.float32)
+    atlas[..., 3] = 1.0
+    row0, r = [], 0
+    for i in imgs:
+        row0.append(r)
+        atlas[r:r + i.shape[0], :i.shape[1], :3] = i / 255.0
+        r += i.shape[0]
+    return atlas, row0
+
+
 def _face_labels(vertex_parts, faces):
     """(F,) part id per triangle: the part of the majority of its corners (first corner on ties)."""
     p = vertex_parts[faces]
@@ -184,8 +200,8 @@ class GPUPartRenderer:
         self._ibo_cache = {}
         self._targets = {}
         self.textures = None
-        self.anchor, self.anchor_weight = None, 0.0
-        self._atlas_row0 = [[], []]
+        self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
+        self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
         self._frame = None
@@ -267,42 +283,31 @@ class GPUPartRenderer:
     def set_textures(self, textures) -> None:
         """Install a :class:`mocap_addon.texture.TextureSet` (learned in the same camera order)."""
         self._check_textures(textures)
+        atlas, self._atlas_row0[0] = _stack_images(textures.images)
+        self._atlas = self._mipmapped_texture(atlas) if self.mipmaps else float_texture(atlas)
         self.textures = textures
-        self._install()
+        self._rebuild_vbos()
 
     def set_anchor(self, textures, weight) -> None:
         """Beyond the thesis: a second, fixed texture set (e.g. the first frame's) that the criterion
         also compares with, against the drift of textures re-learned at the tracked pose.
 
         The per-pixel error becomes ``(1 - weight) |synt - real| + weight |synt_anchor - real|``.
-        ``textures`` None or ``weight`` 0 switches it off; 0 <= weight <= 1."""
+        ``textures`` None or ``weight`` 0 switches it off; 0 <= weight <= 1. Its images are uploaded
+        once, to their own texture (bilinear), so refreshing the other set every frame costs no more."""
         if not 0.0 <= float(weight) <= 1.0:
             raise MocapError(f"anchor weight must be between 0 and 1, got {weight}")
         if textures is None or float(weight) == 0.0:
-            self.anchor, self.anchor_weight = None, 0.0
+            self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
         else:
             self._check_textures(textures, "anchor textures")
+            atlas, self._atlas_row0[1] = _stack_images(textures.images)
+            self._anchor_atlas = float_texture(atlas)
             self.anchor, self.anchor_weight = textures, float(weight)
         if self.textures is not None:
-            self._install()
+            self._rebuild_vbos()
 
-    def _install(self):
-        """Upload the atlas (the texture set's images, then the anchor's) and rebuild the view buffers."""
-        sets = [ts for ts in (self.textures, self.anchor) if ts is not None]
-        imgs = [[np.pad(np.asarray(i)[::-1, :, :3], ((PAD, PAD), (PAD, PAD), (0, 0)), mode="edge")
-                 for i in ts.images] for ts in sets]
-        W = max(i.shape[1] for g in imgs for i in g)
-        H = sum(i.shape[0] for g in imgs for i in g)
-        atlas = np.zeros((H, W, 4), np.float32)
-        atlas[..., 3] = 1.0
-        row0, r = [[], []], 0
-        for j, g in enumerate(imgs):  # stacked bottom-up in GL order: camera c at rows [row0_c, row0_c + h + 2 PAD)
-            for i in g:
-                row0[j].append(r)
-                atlas[r:r + i.shape[0], :i.shape[1], :3] = i / 255.0
-                r += i.shape[0]
-        self._atlas_row0 = row0
-        self._atlas = self._mipmapped_texture(atlas) if self.mipmaps else float_texture(atlas)
+    def _rebuild_vbos(self):
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._ibo_cache.clear()  # batches hold the old texture buffers
 
@@ -664,7 +669,8 @@ class GPUPartRenderer:
                 x0, y0, x1, y1 = V["roi"]
                 self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
                            {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"],
-                            "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,)})
+                            "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,),
+                            **({"atlas2": self._anchor_atlas} if self.anchor is not None else {})})
             gpu.state.depth_test_set("NONE")
         if FW * FH <= DIRECT_READ_PX:
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction

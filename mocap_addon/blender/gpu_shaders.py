@@ -8,7 +8,7 @@ Conventions shared with ``gpu_render``:
   rows of bone ``b``'s (3 x 4) skinning matrix; texel ``3 B + v`` holds view ``v``'s window shift
   ``(dx, dy)`` (framebuffer = ROI window coordinates + shift), texel ``3 B + 2 v + 1`` the valid
   framebuffer rectangle ``(x0, y0, x1, y1)`` of that hypothesis' tile.
-* Atlas texture coordinates ``uvt`` (and ``uvt2``, the anchor texture's) are continuous texel coordinates (texel centre at i + 0.5, GL
+* Atlas texture coordinates ``uvt`` (and ``uvt2`` into ``atlas2``, the anchor texture set's) are continuous texel coordinates (texel centre at i + 0.5, GL
   row 0 = atlas bottom); ``uvt.x < 0`` selects the per-vertex fallback colour.
 * ``static_zl`` (RGBA32F): r = camera depth z of the static body (1e30 = empty), g = label.
 """
@@ -100,6 +100,8 @@ def _puppet_info(mode, rigid=False, anchor=False):
         # more; ``anchor`` in 0..1 mixes in the error against the anchor texture (uvt2 / fcol2; ANCHOR variant)
         info.sampler(4, "FLOAT_2D", "bg")
         info.push_constant("VEC4", "bgparams")
+        if anchor:
+            info.sampler(5, "FLOAT_2D", "atlas2")   # the anchor texture set's atlas
         info.fragment_out(0, "VEC4", "out_terms")
     else:
         info.fragment_out(0, "VEC4", "out_zl")
@@ -149,7 +151,7 @@ void main()
   float e = dot(abs(synt - rl), vec3(85.0));  /* mean over RGB, 0..255 units */
 #ifdef ANCHOR
   {
-    vec3 synt2 = (v_uvt2.x < 0.0) ? v_fcol2 : sample_atlas(v_uvt2);
+    vec3 synt2 = (v_uvt2.x < 0.0) ? v_fcol2 : texture(atlas2, v_uvt2 / vec2(textureSize(atlas2, 0))).rgb;
     e = mix(e, dot(abs(synt2 - rl), vec3(85.0)), bgparams.w);
   }
 #endif
