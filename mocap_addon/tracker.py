@@ -141,7 +141,8 @@ class FrameResult:
     frame : int, scene frame number.
     pose : (B, 3, 3) float64 local rotations.
     params : dict side -> (5,) radians (:data:`mocap_addon.joints.DOF_NAMES`).
-    criterion : dict part -> float, E (7.6 + occlusion penalty) at the found pose.
+    criterion : dict part -> float, E (7.6 + occlusion penalty, + the temporal prior when
+        ``TrackOptions.smooth`` is on) at the found pose.
     error : dict part -> float, pooled mean absolute error (0..255) at the found pose.
     visibility : dict part -> float, occlusion ratio V (7.8) at the found pose.
     low_confidence : dict part -> bool, ``V < LOW_CONFIDENCE_V``.
