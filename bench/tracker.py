@@ -100,7 +100,8 @@ def first_frame_clicks(rig, cams, pose, sigma=1.0, seed=1):
 
 
 def arm_vectors(rig, pose, side):
-    """(upper-arm direction, elbow flexion deg, forearm twist deg) from S's angle definitions."""
+    """(upper-arm direction, elbow flexion deg, forearm twist deg, shoulder rotation deg) from S's angle
+    definitions."""
     from mocap_addon.angles import arm_angles
     from mocap_addon.skeleton import posed_joints
 
@@ -109,20 +110,18 @@ def arm_vectors(rig, pose, side):
     up = rig.role_bones(f"upper_arm_{side}")
     fo = rig.role_bones(f"forearm_{side}")
     u = h[fo[0]] - h[up[0]]
-    return u / np.linalg.norm(u), a["elbow_flexion"], a["forearm_twist"]
+    return u / np.linalg.norm(u), a["elbow_flexion"], a["forearm_twist"], a["shoulder_rotation"]
 
 
 def score(rig, true_poses, poses, sides):
     """Per-frame errors and the summary of one run."""
-    from mocap_addon.angles import arm_angles
-
     rows = {}
     for s in sides:
         el, sw, tw, flex, rot = [], [], [], [], []
         for P, Q in zip(true_poses, poses):
-            ut, et, tt = arm_vectors(rig, P, s)
-            ue, ee, te = arm_vectors(rig, Q, s)
-            rot.append(abs(arm_angles(rig, Q, s)["shoulder_rotation"] - arm_angles(rig, P, s)["shoulder_rotation"]))
+            ut, et, tt, rot_t = arm_vectors(rig, P, s)
+            ue, ee, te, rot_e = arm_vectors(rig, Q, s)
+            rot.append(abs(rot_e - rot_t))
             el.append(abs(ee - et))
             sw.append(np.degrees(np.arccos(np.clip(ut @ ue, -1, 1))))
             tw.append(abs((te - tt + 180) % 360 - 180))
