@@ -154,7 +154,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
     from mocap_addon.blender.gpu_render import GPUPartRenderer
     from mocap_addon.texture import TextureLearner
     from mocap_addon.progress import drive
-    from mocap_addon.tracker import DEFAULT_ANCHOR, TrackOptions, track
+    from mocap_addon.tracker import TrackOptions, track
 
     if args.scale != 1.0:   # track on downscaled frames (K scales with them)
         cams = [c.scaled(args.scale) for c in cams]
@@ -182,7 +182,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
-                       smooth=args.smooth, anchor=DEFAULT_ANCHOR if args.anchor is None else args.anchor)
+                       smooth=args.smooth, anchor=args.anchor)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
@@ -247,7 +247,9 @@ def main(argv=None):
 
     w, h = (int(x) for x in args.size.split("x"))
     from mocap_addon.tracker import DEFAULT_ANCHOR
-    log(f"criterion: anchor texture weight {DEFAULT_ANCHOR if args.anchor is None else args.anchor}, background "
+    if args.anchor is None:
+        args.anchor = DEFAULT_ANCHOR
+    log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))

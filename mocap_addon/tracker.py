@@ -41,6 +41,14 @@ bench/tracker.py (4 annealing seeds) 0.3 cut the left arm's mean elbow error fro
 the right arm's from 10.3 to 7.6 deg; 0.2, 0.4 and 0.5 gave a higher sum of the two (README)."""
 
 
+def check_weight(label, value, upper=None):
+    """Raise a MocapError naming ``label`` unless ``value`` is a number >= 0 (and <= ``upper``)."""
+    ok = isinstance(value, (int, float)) and value >= 0 and (upper is None or value <= upper)
+    if not ok:
+        raise MocapError(f"{label} {value!r}: the weight must be " + (f"between 0 (off) and {upper:g}" if upper
+                         is not None else "0 (off) or positive"), where=label)
+
+
 @dataclass
 class TrackOptions:
     """Tracker settings (parsable from a take file, see :meth:`from_dict`).
@@ -124,11 +132,8 @@ class TrackOptions:
                 raise MocapError(f"tracking.arms: {a!r} is not 'l' or 'r'")
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
-        for k, lo, hi in (("anchor", 0.0, 1.0), ("smooth", 0.0, None), ("background", 0.0, None)):
-            v = d.get(k, 0.0)
-            if not isinstance(v, (int, float)) or v < lo or (hi is not None and v > hi):
-                raise MocapError(f"tracking.{k}: {v!r} must be a number " + (f"in {lo}..{hi}" if hi is not None
-                                 else f">= {lo}") + " (0 = off)", where=f"tracking.{k}")
+        for k, hi in (("anchor", 1.0), ("smooth", None), ("background", None)):
+            check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         return cls(arms=arms, search=search, dofs=dofs, **d)
 
 

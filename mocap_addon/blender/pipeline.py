@@ -117,15 +117,14 @@ def cmd_track(args, progress):
         if b < a:
             raise MocapError(f"--frames {args.frames!r}: END {b} is before START {a} (zero frames to track)")
         frames = (a, b)
+    from ..tracker import check_weight
+
     over = {}
-    if getattr(args, "background", None) is not None:
-        if args.background < 0:
-            raise MocapError(f"--background {args.background}: the weight must be 0 (off) or positive")
-        over["background"] = args.background
-    if getattr(args, "anchor", None) is not None:
-        if not 0.0 <= args.anchor <= 1.0:
-            raise MocapError(f"--anchor {args.anchor}: the weight must be between 0 (off) and 1")
-        over["anchor"] = args.anchor
+    for k, upper in (("background", None), ("anchor", 1.0)):
+        v = getattr(args, k, None)
+        if v is not None:
+            check_weight(f"--{k}", v, upper)
+            over[k] = v
     opt = track_io.TrackOptions(**over) if over else None
     take = load_take(args.take)
     open_scene(args.scene)
