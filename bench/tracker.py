@@ -147,7 +147,27 @@ def score(rig, true_poses, poses, sides):
     return rows
 
 
-def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
+class OracleTextures:
+    """Diagnostic (``--oracle-textures``): a TextureLearner that learns every texture at the frame's TRUE
+    pose instead of the tracked one, so a run shows what the search does with drift-free textures."""
+
+    def __init__(self, learner, rig, truth, frames, rigid):
+        from mocap_addon.skeleton import skin
+
+        self.learner, self._skin = learner, lambda f: skin(rig, truth[frames.index(f)], rigid=rigid)
+
+    def due(self, frame):
+        return self.learner.due(frame)
+
+    def update(self, frame, verts, images, force=False, depth=None):
+        return self.learner.update(frame, self._skin(frame), images, force=force)  # CPU visibility at the truth
+
+    @property
+    def textures(self):
+        return self.learner.textures
+
+
+def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None):
     import cv2
 
     from mocap_addon.anneal import AnnealOptions
@@ -161,9 +181,11 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
     from mocap_addon.blender.track_io import OCCLUSION_PENALTY
 
     penalty = OCCLUSION_PENALTY if args.penalty is None else args.penalty
-    renderer = GPUPartRenderer(rig, cams, rigid=True, occlusion_penalty=penalty)
+    renderer = GPUPartRenderer(rig, cams, rigid=not args.lbs, occlusion_penalty=penalty)
     learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
     frames = [int(f) for f in fx["frames"][:args.frames]]
+    if args.oracle_textures:
+        learner = OracleTextures(learner, rig, truth, frames, not args.lbs)
 
     def images():
         for f in frames:
@@ -182,9 +204,9 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
-                       smooth=args.smooth, anchor=args.anchor)
+                       smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes)
     t0 = time.perf_counter()
-    res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner),
+    res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
     wall = time.perf_counter() - t0
     fr = res.frames
@@ -193,7 +215,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print):
     poses = np.array([f.pose for f in fr])
     return {"poses": poses, "evals_per_frame": float(n_ev.mean()), "s_per_frame": float(sec.mean()),
             "evals_per_s": float(n_ev.sum() / sec.sum()), "wall_s": wall, "warnings": res.warnings,
-            "low_conf_frames": int(sum(any(f.low_confidence.values()) for f in fr))}
+            "low_conf_frames": int(sum(any(f.low_confidence.values()) for f in fr)),
+            "anchor_frames": [int(f) for f in res.anchor_frames]}
 
 
 def main(argv=None):
@@ -232,6 +255,12 @@ def main(argv=None):
     ap.add_argument("--anchor", type=float, default=None,
                     help="weight 0..1 of the first frame's texture in the criterion (TrackOptions.anchor; default "
                          "the tracker's DEFAULT_ANCHOR; 0 = off, the thesis's criterion)")
+    ap.add_argument("--anchor-keyframes", type=int, default=1,
+                    help="texture sets the anchor may hold (TrackOptions.anchor_keyframes; 1 = the first frame's)")
+    ap.add_argument("--lbs", action="store_true",
+                    help="linear-blend skinning in the renderer and texture learning (default: rigid, the thesis's)")
+    ap.add_argument("--oracle-textures", action="store_true",
+                    help="diagnostic: learn the textures at the TRUE pose of each frame (drift-free appearance)")
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: track through the true cameras instead of the calibrated ones")
     ap.add_argument("--seed", type=int, default=0)
@@ -250,7 +279,8 @@ def main(argv=None):
     if args.anchor is None:
         args.anchor = DEFAULT_ANCHOR
     log(f"criterion: anchor texture weight {args.anchor}, background "
-        f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}")
+        f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
+        f"anchor keyframes {args.anchor_keyframes}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]
@@ -261,6 +291,8 @@ def main(argv=None):
     if args.true_cameras:  # diagnostic only: separates tracker error from calibration error
         log("DIAGNOSTIC: tracking through the TRUE video cameras (not the bar's configuration)")
         cams = list(fx["video"])
+    if args.oracle_textures:
+        log("DIAGNOSTIC: textures learned at the TRUE pose of each frame (not the bar's configuration)")
     budgets = dict(kv.split(":") for kv in args.evals.split(","))
     results = {}
     counts = [(len(first_frame_clicks(rig, [c], truth[0])[c.name]), i) for i, c in enumerate(cams)]
@@ -289,7 +321,7 @@ def main(argv=None):
             runs = []
             for seed in seeds:
                 args.seed = seed
-                r = run_method(rig, use, fx, pre.pose, m, ev, args, log)
+                r = run_method(rig, use, fx, pre.pose, m, ev, args, log, truth)
                 sc = score(rig, truth, r["poses"], "lr")
                 ok = all(sc[s][k] <= BARS[k] for s in sc for k in BARS) and not any(sc[s]["diverged"] for s in sc)
                 r.update(score=sc, ok=ok, err_sum=sum(sc[s][k] for s in sc for k in BARS), seed=seed)

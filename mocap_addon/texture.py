@@ -158,6 +158,9 @@ class TextureSet:
     face_area : (C, F) float32 projected area in pixels (0 where not visible): the source ranking.
     part_color : (P, 3) float32 mean RGB (0..1) of each body part's visible texture (fallback).
     frame : int frame the textures were learned at.
+    owner : None (image ``c`` is camera ``c``'s, the usual case) or (N,) int camera of each image, for
+        sets holding several images per camera (:class:`AnchorBank`); ``images``, ``uv``,
+        ``face_visible`` and ``face_area`` then have N rows.
     """
 
     images: list
@@ -166,14 +169,22 @@ class TextureSet:
     face_area: np.ndarray
     part_color: np.ndarray
     frame: int = 0
+    owner: np.ndarray | None = None
 
     def sources(self, view: int) -> np.ndarray:
-        """(F,) int texture source camera of each triangle when rendering camera ``view``: the view
-        itself where it saw the triangle, else the camera that saw it largest, else -1 (fallback)."""
-        area = self.face_area.copy()
+        """(F,) int texture source image of each triangle when rendering camera ``view``: the view's
+        own image where it saw the triangle (with :attr:`owner`, the first of its images that did),
+        else the image that saw it largest, else -1 (fallback colour)."""
+        area = self.face_area
         best = np.argmax(area, axis=0)
         src = np.where(area[best, np.arange(area.shape[1])] > 0, best, -1)
-        return np.where(self.face_visible[view], view, src)
+        if self.owner is None:
+            return np.where(self.face_visible[view], view, src)
+        own = np.flatnonzero(self.owner == view)
+        if len(own) == 0:
+            return src
+        vis = self.face_visible[own]
+        return np.where(vis.any(axis=0), own[np.argmax(vis, axis=0)], src)
 
 
 def learn_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15, frame=0, depth=None,
@@ -259,3 +270,101 @@ class TextureLearner:
         self.textures = learn_textures(self.cameras, images, verts, self.faces, self.vertex_parts,
                                        frame=frame, depth=depth, tol=self.tol)
         return True
+
+
+class AnchorBank:
+    """Beyond the thesis: an anchor texture that grows over the take.
+
+    The tracker's anchor (``TrackOptions.anchor``) is a texture that never drifts. Learned on the
+    first frame alone it covers only the surface the cameras saw then: an arm that turns later shows
+    triangles the anchor never saw, which fall back to a flat part colour. The bank keeps the first
+    frame's texture set and adds a later set (a *keyframe*) when it shows enough triangles of
+    interest that no keyframe showed that camera yet; each triangle keeps the texture of the first
+    keyframe in which the camera saw it, so it is anchored once, where it appeared, and not re-learned.
+
+    Parameters
+    ----------
+    faces : (F, 3) int, the triangles the texture sets are learned on (to crop the images).
+    max_keyframes : int >= 1, keyframes kept (1 = the first frame's texture only).
+    min_new : float, fraction of the triangles of interest a camera sees that must be new to it for
+        a frame to become a keyframe.
+    interest : (F,) bool, the triangles that count (e.g. the tracked arms'); None = all.
+    crop_pad : int, pixels kept around each keyframe image's used region (the images are cropped to
+        it, so many keyframes fit one texture atlas).
+    max_rows : int, no keyframe is added once the cropped images would stack higher than this (the
+        renderer's atlas; GPUs and llvmpipe allow 16384).
+    """
+
+    def __init__(self, faces, max_keyframes=8, min_new=0.05, interest=None, crop_pad=4, max_rows=16000):
+        self.faces = np.asarray(faces)
+        self.max_rows, self.rows = int(max_rows), 0
+        if int(max_keyframes) < 1:
+            raise MocapError(f"the anchor needs at least 1 keyframe, got {max_keyframes}")
+        self.max_keyframes, self.min_new, self.crop_pad = int(max_keyframes), float(min_new), int(crop_pad)
+        self.interest = None if interest is None else np.asarray(interest, bool)
+        self.keyframes = []          # list of (TextureSet, (C, F) bool newly covered per camera)
+        self.covered = None          # (C, F) bool: some keyframe shows the triangle to that camera
+        self._merged = None
+
+    @property
+    def frames(self) -> list:
+        """Frame number of each keyframe."""
+        return [ts.frame for ts, _ in self.keyframes]
+
+    def update(self, ts: TextureSet) -> bool:
+        """Offer the set just learned (at the tracked pose); True when it became a keyframe."""
+        vis = ts.face_visible
+        if self.covered is None:
+            new = vis.copy()
+        else:
+            if len(self.keyframes) >= self.max_keyframes:
+                return False
+            new = vis & ~self.covered
+            w = np.ones(vis.shape[1], bool) if self.interest is None else self.interest
+            seen = np.maximum((vis & w).sum(axis=1), 1)
+            if not np.any((new & w).sum(axis=1) >= self.min_new * seen):
+                return False
+        rows = sum(int(b[3] - b[1]) + 4 for b in self._crops(ts, new) if b is not None)
+        if self.keyframes and self.rows + rows > self.max_rows:
+            return False
+        self.rows += rows
+        self.keyframes.append((ts, new))
+        self.covered = new if self.covered is None else self.covered | new
+        self._merged = None
+        return True
+
+    def _crops(self, ts, new):
+        """Per camera the pixel box (x0, y0, x1, y1) around the triangles ``new[c]``, or None."""
+        out = []
+        for c, img in enumerate(ts.images):
+            if not new[c].any():
+                out.append(None)
+                continue
+            h, w = img.shape[:2]
+            uv = ts.uv[c][np.unique(self.faces[new[c]])]
+            lo = np.clip(np.floor(uv.min(axis=0)) - self.crop_pad, 0, [w - 1, h - 1]).astype(int)
+            hi = np.clip(np.ceil(uv.max(axis=0)) + self.crop_pad + 1, lo + 1, [w, h]).astype(int)
+            out.append((lo[0], lo[1], hi[0], hi[1]))
+        return out
+
+    def texture_set(self) -> TextureSet:
+        """The keyframes as one :class:`TextureSet` with :attr:`TextureSet.owner` (images cropped)."""
+        if self._merged is None:
+            if not self.keyframes:
+                raise MocapError("the anchor bank is empty: update() it with the first frame's textures")
+            images, uvs, fvis, farea, owner = [], [], [], [], []
+            for ts, new in self.keyframes:
+                for c, box in enumerate(self._crops(ts, new)):
+                    if box is None:
+                        continue
+                    x0, y0, x1, y1 = box
+                    images.append(np.ascontiguousarray(ts.images[c][y0:y1, x0:x1]))
+                    uvs.append(ts.uv[c] - np.array([x0, y0], np.float32))
+                    fvis.append(new[c])
+                    farea.append(np.where(new[c], ts.face_area[c], 0.0))
+                    owner.append(c)
+            first = self.keyframes[0][0]
+            self._merged = TextureSet(images=images, uv=np.array(uvs, np.float32), face_visible=np.array(fvis),
+                                      face_area=np.array(farea, np.float32), part_color=first.part_color,
+                                      frame=first.frame, owner=np.array(owner, np.int64))
+        return self._merged

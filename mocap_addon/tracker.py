@@ -28,6 +28,7 @@ from .errors import MocapError
 from .joints import STAGES, ArmDofs, JointConfig
 from .rig import PARTS
 from .skeleton import skin
+from .texture import AnchorBank
 
 
 TRACK_SEARCH_DEFAULTS = {"method": "sa", "max_evals": 60, "t_scale": 0.15, "n_temps": 2, "iters_per_temp": 8}
@@ -90,6 +91,10 @@ class TrackOptions:
         estimate drifts); the anchor does not drift (online + offline information, as in keyframe
         trackers). 0 = off (the thesis); default :data:`DEFAULT_ANCHOR`. Used when the renderer has
         ``set_anchor`` (the GPU renderer).
+    anchor_keyframes : int >= 1, beyond the thesis: how many texture sets the anchor may hold
+        (:class:`mocap_addon.texture.AnchorBank`): the first frame's, then later frames that show the
+        cameras enough arm surface no earlier keyframe showed them (each triangle anchored once, in
+        the first keyframe that saw it); 1 = the first frame's texture only.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -114,6 +119,7 @@ class TrackOptions:
     background: float = 0.0
     smooth: float = 0.0
     anchor: float = DEFAULT_ANCHOR
+    anchor_keyframes: int = 1
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -121,7 +127,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale", "background", "smooth", "anchor",
+                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -134,6 +140,9 @@ class TrackOptions:
         dofs = JointConfig.from_dict(d.pop("dofs", None))
         for k, hi in (("anchor", 1.0), ("smooth", None), ("background", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
+        k = d.get("anchor_keyframes", 1)
+        if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+            raise MocapError(f"tracking.anchor_keyframes {k!r}: must be an integer >= 1", where="tracking.anchor_keyframes")
         return cls(arms=arms, search=search, dofs=dofs, **d)
 
 
@@ -188,11 +197,19 @@ class TrackResult:
     warnings: list
     cancelled: bool = False
     prepose: object = None
+    anchor_frames: list = field(default_factory=list)
+    """Frames whose textures the anchor holds (:class:`~mocap_addon.texture.AnchorBank` keyframes)."""
 
 
 SCAN_GRID_DEG = {"forearm": {3: (-15.0, 0.0, 15.0), 4: (-40.0, -20.0, 0.0, 20.0, 40.0)}}
 """Coarse start grids per stage (DOF index -> offsets in degrees from the frame's start), scored in
 one batched pass when ``TrackOptions.scan`` (15 hypotheses for the forearm)."""
+
+
+ANCHOR_GATE = 1.2
+ANCHOR_GATE_FRAMES = 20
+"""A frame becomes an anchor keyframe only when every searched part's criterion is at most
+ANCHOR_GATE times its median over the last ANCHOR_GATE_FRAMES frames (a lost arm is not anchored)."""
 
 
 SCAN_MARGIN = 0.95
@@ -223,6 +240,16 @@ def _stages(opt):
     if not opt.twist_in_forearm:
         return STAGES
     return tuple((part, tuple(sorted(set(idx) | {2})) if part == "forearm" else idx) for part, idx in STAGES)
+
+
+def _anchor_bank(learner, opt, arms):
+    """The :class:`AnchorBank` of a take: keyframes count the tracked arms' triangles."""
+    faces = learner.faces
+    interest = None
+    if learner.vertex_parts is not None:
+        arm_parts = [_part_id(f"{p}_{s}") for s in arms for p in ("upper_arm", "forearm", "hand")]
+        interest = np.any(np.isin(np.asarray(learner.vertex_parts)[faces], arm_parts), axis=1)
+    return AnchorBank(faces, opt.anchor_keyframes, interest=interest)
 
 
 def _part_id(name):
@@ -332,9 +359,11 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     torso0 = None
     out, warnings = [], []
     vis_prev = {}
+    hist = {}          # part -> criterion per frame (the anchor keyframes' gate)
     torso_bones = [rig.bone_index(b) for b in rig.roles.get("root", [])] or [0]
     stages = _stages(opt)
     plates = None
+    bank = None
     if opt.background > 0 and hasattr(renderer, "set_background") and hasattr(renderer, "depth_maps"):
         from .background import BackgroundPlates
 
@@ -349,7 +378,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                                 depth=depth)
                 renderer.set_textures(textures.textures)
                 if opt.anchor > 0 and hasattr(renderer, "set_anchor"):
-                    renderer.set_anchor(textures.textures, opt.anchor)
+                    bank = _anchor_bank(textures, opt, arms)
+                    bank.update(textures.textures)
+                    renderer.set_anchor(bank.texture_set(), opt.anchor)
             if plates is not None:
                 plates.update(images, depth)
                 renderer.set_background(plates.plates, opt.background)
@@ -428,6 +459,13 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             depth = _depth_maps(renderer, pose, root_offset)
             textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, depth=depth)
             renderer.set_textures(textures.textures)
+            # a keyframe is anchored for good: only from a frame whose fit looks as good as usual
+            steady = all(crit[p] <= ANCHOR_GATE * np.median(hist[p][-ANCHOR_GATE_FRAMES:]) for p in crit
+                         if len(hist.get(p, ())) >= 3)
+            if bank is not None and steady and bank.update(textures.textures):
+                renderer.set_anchor(bank.texture_set(), opt.anchor)
+        for p, c in crit.items():
+            hist.setdefault(p, []).append(c)
         if plates is not None and index > 0:
             plates.update(images, _depth_maps(renderer, pose, root_offset) if depth is None else depth)
         fr = FrameResult(frame=int(frame), pose=pose.copy(), params={s: v.copy() for s, v in params.items()},
@@ -441,7 +479,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         msg = (f"frame {frame}: " + ", ".join(f"{p} E={crit[p]:.1f}" for p in crit)
                + f" ({n_evals} evals, {fr.seconds:.2f} s)")
         yield Progress(index=index, total=total, result=fr, message=msg)
-    return TrackResult(frames=out, warnings=warnings)
+    return TrackResult(frames=out, warnings=warnings, anchor_frames=bank.frames if bank is not None else [])
 
 
 def run(gen):

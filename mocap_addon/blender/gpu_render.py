@@ -227,7 +227,7 @@ class GPUPartRenderer:
         sets = (self.textures, self.anchor)
         src = [np.full(F, -1) if ts is None else ts.sources(view) for ts in sets]
         # one int64 key per corner (mesh vertex, texture sources, label); 1-D unique is ~10x faster
-        n_src = len(self.cameras) + 1
+        n_src = max([len(self.cameras)] + [len(ts.images) for ts in sets if ts is not None]) + 1
         n_lab = int(self.face_label.max()) + 1
         key = ((self.faces.ravel().astype(np.int64) * n_src + np.repeat(src[0] + 1, 3)) * n_src
                + np.repeat(src[1] + 1, 3)) * n_lab + np.repeat(self.face_label, 3)
@@ -272,7 +272,12 @@ class GPUPartRenderer:
         return ts
 
     def _check_textures(self, textures, what="textures"):
-        if len(textures.images) != len(self.cameras):
+        owner = getattr(textures, "owner", None)
+        if owner is not None:
+            if len(owner) != len(textures.images) or (len(owner) and (owner.min() < 0 or owner.max() >= len(self.cameras))):
+                raise MocapError(f"{what}: the images' cameras {list(owner)} do not match the renderer's "
+                                 f"{len(self.cameras)} cameras")
+        elif len(textures.images) != len(self.cameras):
             raise MocapError(f"{what} were learned for {len(textures.images)} cameras, the renderer has "
                              f"{len(self.cameras)}")
         if textures.face_visible.shape[1] != self.n_faces:

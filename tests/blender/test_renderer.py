@@ -403,3 +403,12 @@ def test_anchor_texture_mixes_the_two_texture_errors(rig):
     assert np.allclose(crit(ts_b, None, 0.5).error, eb, atol=1e-6)   # no anchor set: off
     with pytest.raises(Exception, match="anchor weight"):
         r.set_anchor(ts_a, 1.5)
+    # an anchor bank's set (cropped images, several per camera): set A in the bank renders as set A;
+    # with B added as a later keyframe, the triangles A already showed keep A's texture
+    from mocap_addon.texture import AnchorBank
+
+    bank = AnchorBank(r.faces, max_keyframes=2, min_new=0.0)
+    assert bank.update(ts_a)
+    assert np.allclose(crit(ts_b, bank.texture_set(), 1.0).error, ea, atol=0.05)
+    assert bank.update(ts_b)   # min_new 0: a keyframe even without new triangles (none are new)
+    assert np.allclose(crit(ts_b, bank.texture_set(), 1.0).error, ea, atol=0.05)

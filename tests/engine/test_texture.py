@@ -8,7 +8,7 @@ from mocap_addon.criterion import LOW_CONFIDENCE_V, batched_skinning, combine, s
 from mocap_addon.errors import MocapError
 from mocap_addon.mesh_lod import cluster_faces
 from mocap_addon.skeleton import axis_angle, identity_pose, skinning_matrices
-from mocap_addon.texture import TextureLearner, learn_textures, rasterize, vertex_visibility
+from mocap_addon.texture import AnchorBank, TextureLearner, learn_textures, rasterize, vertex_visibility
 
 
 def _cam(center=(0.0, -3.0, 0.0), target=(0.0, 0.0, 0.0), size=(64, 48), f=60.0, name="c"):
@@ -100,6 +100,41 @@ def test_texture_learner_refreshes_every_n_frames():
     assert L.update(7, verts, [np.zeros((48, 64, 3), np.uint8)], force=True)
     with pytest.raises(MocapError):
         TextureLearner(cams, faces, every=0)
+
+
+def test_anchor_bank_anchors_new_surface_once_and_crops():
+    """Frame 0 sees the near square only (the far one is out of the image); frame 1 sees both: the
+    far square's triangles get frame 1's texture, the near square's keep frame 0's; frame 2 shows
+    nothing new and is not kept; the cap holds."""
+    verts, faces = _two_squares()
+    cam = _cam(name="front")
+    away = verts.copy()
+    away[4:] += [10.0, 0.0, 0.0]
+    sets = [learn_textures([cam], [np.full((48, 64, 3), 10 * (f + 1), np.uint8)], v, faces, frame=f)
+            for f, v in enumerate([away, verts, verts])]
+    assert sets[0].face_visible[0].tolist() == [True, True, False, False]
+    assert sets[1].face_visible[0].all()
+    bank = AnchorBank(faces, max_keyframes=3)
+    assert [bank.update(ts) for ts in sets] == [True, True, False]
+    assert bank.frames == [0, 1]
+    ts = bank.texture_set()
+    assert ts.owner.tolist() == [0, 0]
+    assert ts.sources(0).tolist() == [0, 0, 1, 1]          # each triangle from the first set that saw it
+    assert ts.face_visible.tolist() == [[True, True, False, False], [False, False, True, True]]
+    # images are cropped around their triangles; the texture coordinates follow the crop
+    h1, w1 = ts.images[1].shape[:2]
+    assert h1 < 48 and w1 < 64 and np.all(ts.images[1] == 20) and np.all(ts.images[0] == 10)
+    uv_full = sets[1].uv[0][4:]
+    assert np.all(ts.uv[1][4:] >= 0) and np.all(ts.uv[1][4:, 0] < w1) and np.all(ts.uv[1][4:, 1] < h1)
+    shift = uv_full - ts.uv[1][4:]
+    assert np.allclose(shift, np.rint(shift[0]), atol=1e-4)
+    # the interest mask: new triangles that do not count do not make a keyframe; the cap
+    only_near = AnchorBank(faces, interest=np.array([True, True, False, False]))
+    assert [only_near.update(t) for t in sets[:2]] == [True, False]
+    capped = AnchorBank(faces, max_keyframes=1)
+    assert [capped.update(t) for t in sets[:2]] == [True, False]
+    with pytest.raises(MocapError, match="keyframe"):
+        AnchorBank(faces, max_keyframes=0)
 
 
 def test_criterion_pooling_penalty_and_confidence():
