@@ -255,8 +255,9 @@ def main(argv=None):
     ap.add_argument("--anchor", type=float, default=None,
                     help="weight 0..1 of the first frame's texture in the criterion (TrackOptions.anchor; default "
                          "the tracker's DEFAULT_ANCHOR; 0 = off, the thesis's criterion)")
-    ap.add_argument("--anchor-keyframes", type=int, default=1,
-                    help="texture sets the anchor may hold (TrackOptions.anchor_keyframes; 1 = the first frame's)")
+    ap.add_argument("--anchor-keyframes", type=int, default=None,
+                    help="texture sets the anchor may hold (TrackOptions.anchor_keyframes; default the tracker's "
+                         "DEFAULT_ANCHOR_KEYFRAMES; 1 = the first frame's only)")
     ap.add_argument("--lbs", action="store_true",
                     help="linear-blend skinning in the renderer and texture learning (default: rigid, the thesis's)")
     ap.add_argument("--oracle-textures", action="store_true",
@@ -275,9 +276,11 @@ def main(argv=None):
     from mocap_addon.skeleton import identity_pose
 
     w, h = (int(x) for x in args.size.split("x"))
-    from mocap_addon.tracker import DEFAULT_ANCHOR
+    from mocap_addon.tracker import DEFAULT_ANCHOR, DEFAULT_ANCHOR_KEYFRAMES
     if args.anchor is None:
         args.anchor = DEFAULT_ANCHOR
+    if args.anchor_keyframes is None:
+        args.anchor_keyframes = DEFAULT_ANCHOR_KEYFRAMES
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
         f"anchor keyframes {args.anchor_keyframes}, skinning {'linear blend' if args.lbs else 'rigid'}")

@@ -42,12 +42,25 @@ bench/tracker.py (4 annealing seeds) 0.3 cut the left arm's mean elbow error fro
 the right arm's from 10.3 to 7.6 deg; 0.2, 0.4 and 0.5 gave a higher sum of the two (README)."""
 
 
+DEFAULT_ANCHOR_KEYFRAMES = 32
+"""Default cap on the anchor's texture sets (``TrackOptions.anchor_keyframes``): on bench/tracker.py (4
+annealing seeds) growing the anchor this way, gated on a steady fit, lowered the sum of the six mean
+errors (elbow, swing, twist of both arms) from 105.6 to 91.1 deg against the first frame's texture alone
+(README)."""
+
+
 def check_weight(label, value, upper=None):
     """Raise a MocapError naming ``label`` unless ``value`` is a number >= 0 (and <= ``upper``)."""
     ok = isinstance(value, (int, float)) and value >= 0 and (upper is None or value <= upper)
     if not ok:
         raise MocapError(f"{label} {value!r}: the weight must be " + (f"between 0 (off) and {upper:g}" if upper
                          is not None else "0 (off) or positive"), where=label)
+
+
+def check_count(label, value, lower=1):
+    """Raise a MocapError naming ``label`` unless ``value`` is an integer >= ``lower``."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < lower:
+        raise MocapError(f"{label} {value!r}: must be an integer >= {lower}", where=label)
 
 
 @dataclass
@@ -94,7 +107,8 @@ class TrackOptions:
     anchor_keyframes : int >= 1, beyond the thesis: how many texture sets the anchor may hold
         (:class:`mocap_addon.texture.AnchorBank`): the first frame's, then later frames that show the
         cameras enough arm surface no earlier keyframe showed them (each triangle anchored once, in
-        the first keyframe that saw it); 1 = the first frame's texture only.
+        the first keyframe that saw it), taken only from frames whose fit is steady (:data:`ANCHOR_GATE`);
+        1 = the first frame's texture only. Default :data:`DEFAULT_ANCHOR_KEYFRAMES`.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -119,7 +133,7 @@ class TrackOptions:
     background: float = 0.0
     smooth: float = 0.0
     anchor: float = DEFAULT_ANCHOR
-    anchor_keyframes: int = 1
+    anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -140,9 +154,7 @@ class TrackOptions:
         dofs = JointConfig.from_dict(d.pop("dofs", None))
         for k, hi in (("anchor", 1.0), ("smooth", None), ("background", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
-        k = d.get("anchor_keyframes", 1)
-        if not isinstance(k, int) or isinstance(k, bool) or k < 1:
-            raise MocapError(f"tracking.anchor_keyframes {k!r}: must be an integer >= 1", where="tracking.anchor_keyframes")
+        check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         return cls(arms=arms, search=search, dofs=dofs, **d)
 
 

@@ -73,6 +73,11 @@ class MOCAP_OT_track(bpy.types.Operator):
                                     description="Weight of the first frame's texture in the image criterion, "
                                                 "against drift of the textures re-learned every frame "
                                                 "(0 = the thesis's criterion)")
+    anchor_keyframes: bpy.props.IntProperty(name="Anchor keyframes", default=32,  # tracker.DEFAULT_ANCHOR_KEYFRAMES
+                                            min=1, max=256,
+                                            description="Texture sets the anchor may hold: later frames that show "
+                                                        "arm surface the anchor never saw are added (1 = the first "
+                                                        "frame's texture only)")
 
     _timer = None
     _gen = None
@@ -96,7 +101,7 @@ class MOCAP_OT_track(bpy.types.Operator):
         from ..mocap_addon.tracker import TRACK_SEARCH_DEFAULTS
         opt = TrackOptions(search=AnnealOptions(**{**TRACK_SEARCH_DEFAULTS, "method": self.method,
                                                    "max_evals": self.max_evals}), predict=self.predict,
-                           anchor=self.anchor)
+                           anchor=self.anchor, anchor_keyframes=self.anchor_keyframes)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

@@ -105,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--anchor", type=float, default=None, metavar="W",
                    help="weight 0..1 of the first frame's texture in the criterion, against drift (default: "
                         "the tracker's, see README; 0 = the thesis's criterion)")
+    t.add_argument("--anchor-keyframes", type=int, default=None, metavar="N",
+                   help="texture sets the anchor may hold: later frames showing arm surface it never saw are "
+                        "added (default: the tracker's, see README; 1 = the first frame's texture only)")
 
     e = sub.add_parser("export", help="export the tracked action as BVH or FBX")
     common(e)

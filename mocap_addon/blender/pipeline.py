@@ -117,7 +117,7 @@ def cmd_track(args, progress):
         if b < a:
             raise MocapError(f"--frames {args.frames!r}: END {b} is before START {a} (zero frames to track)")
         frames = (a, b)
-    from ..tracker import check_weight
+    from ..tracker import check_count, check_weight
 
     over = {}
     for k, upper in (("background", None), ("anchor", 1.0)):
@@ -125,6 +125,9 @@ def cmd_track(args, progress):
         if v is not None:
             check_weight(f"--{k}", v, upper)
             over[k] = v
+    if getattr(args, "anchor_keyframes", None) is not None:
+        check_count("--anchor-keyframes", args.anchor_keyframes)
+        over["anchor_keyframes"] = args.anchor_keyframes
     opt = track_io.TrackOptions(**over) if over else None
     take = load_take(args.take)
     open_scene(args.scene)

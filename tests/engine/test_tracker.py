@@ -165,6 +165,8 @@ def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig
     assert np.allclose(obj(X), expect)
     assert np.allclose(_Objective(Flat(), arm, identity_pose(sample_rig), start, idx)(X), 3.0)
     assert TrackOptions.from_dict({"smooth": 1.5, "anchor": 0.3}).smooth == 1.5
-    for bad in ({"anchor": 1.2}, {"smooth": -1}, {"anchor": "high"}):
+    assert TrackOptions.from_dict({"anchor_keyframes": 4}).anchor_keyframes == 4
+    for bad in ({"anchor": 1.2}, {"smooth": -1}, {"anchor": "high"}, {"anchor_keyframes": 0},
+                {"anchor_keyframes": 2.5}):
         with pytest.raises(MocapError, match=f"tracking.{next(iter(bad))}"):
             TrackOptions.from_dict(bad)
