@@ -170,3 +170,48 @@ def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig
                 {"anchor_keyframes": 2.5}):
         with pytest.raises(MocapError, match=f"tracking.{next(iter(bad))}"):
             TrackOptions.from_dict(bad)
+
+
+def test_recovery_grid_finds_a_minimum_the_local_search_cannot_reach(sample_rig):
+    """A forearm criterion with a shallow minimum at the start (twist 0) and a deep one at twist
+    +80 deg: the local search stays at the shallow one; above the threshold the recovery grid's
+    +75 deg point beats it and the search from there reaches +80 deg. Below the threshold nothing
+    extra is evaluated."""
+    from mocap_addon.criterion import EvalResult
+    from mocap_addon.tracker import _recovery_grid, _search_part
+
+    arm = ArmDofs(sample_rig, "l")
+    pose0 = identity_pose(sample_rig)
+    start = arm.clip(arm.params_from_pose(pose0))
+    start[3], start[4] = np.radians(60.0), 0.0
+
+    class Stub:
+        n = 0
+
+        def begin_part(self, *a, **k):
+            pass
+
+        def end_part(self):
+            pass
+
+        def evaluate(self, poses):
+            tw = np.degrees([arm.params_from_pose(p)[4] for p in poses])
+            self.n += len(poses)
+            E = 10.0 - 4.0 * np.exp(-(tw / 15.0) ** 2) - 8.0 * np.exp(-((tw - 80.0) / 15.0) ** 2)
+            one = np.ones((len(E), 1), np.int64)
+            return EvalResult(E=E, error=E, visible=one, unoccluded=one, error_sum=E[:, None],
+                              occlusion_ratio=np.ones(len(E)), low_confidence=np.zeros(len(E), bool))
+
+    opt = AnnealOptions(method="nm", max_evals=40, seed=0)
+    args = (arm, pose0, start, (3, 4), arm.fore, [PARTS.index("forearm_l")], opt, 1.0, None)
+    stuck, _, n_plain, _ = _search_part(Stub(), *args)
+    assert abs(np.degrees(stuck[4])) < 10.0                           # the local search stays at 0
+    got, obj, n_rec, _ = _search_part(Stub(), *args, recover=("forearm", 3.0))
+    assert abs(np.degrees(got[4]) - 80.0) < 3.0, np.degrees(got[4])
+    assert n_rec > n_plain + 70 and obj.best[0] < 2.1
+    calm, _, n_calm, _ = _search_part(Stub(), *args, recover=("forearm", 7.0))   # criterion below it
+    assert n_calm == n_plain and np.allclose(calm, stuck)
+    lo, hi = arm.lower[[3, 4]], arm.upper_bounds[[3, 4]]
+    G = _recovery_grid("forearm", start[[3, 4]], (3, 4), lo, hi)
+    assert len(G) == 77 and np.isclose(G[:, 0].min(), lo[0]) and np.isclose(G[:, 0].max(), hi[0])
+    assert len(_recovery_grid("upper_arm", start[:3], (0, 1, 2), arm.lower[:3], arm.upper_bounds[:3])) == 75
