@@ -162,9 +162,8 @@ class OracleTextures:
     def update(self, frame, verts, images, force=False, depth=None):
         return self.learner.update(frame, self._skin(frame), images, force=force)  # CPU visibility at the truth
 
-    @property
-    def textures(self):
-        return self.learner.textures
+    def __getattr__(self, name):   # textures, faces, vertex_parts, ...: the wrapped learner's
+        return getattr(self.learner, name)
 
 
 def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None):

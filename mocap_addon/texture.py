@@ -302,17 +302,19 @@ class AnchorBank:
             raise MocapError(f"the anchor needs at least 1 keyframe, got {max_keyframes}")
         self.max_keyframes, self.min_new, self.crop_pad = int(max_keyframes), float(min_new), int(crop_pad)
         self.interest = None if interest is None else np.asarray(interest, bool)
-        self.keyframes = []          # list of (TextureSet, (C, F) bool newly covered per camera)
+        self.keyframes = []          # per keyframe (frame, first set's part colours, [entries]); an entry
+        #                              is (camera, cropped image, uv (V, 2) in the crop, new (F,), area (F,))
         self.covered = None          # (C, F) bool: some keyframe shows the triangle to that camera
         self._merged = None
 
     @property
     def frames(self) -> list:
         """Frame number of each keyframe."""
-        return [ts.frame for ts, _ in self.keyframes]
+        return [k[0] for k in self.keyframes]
 
     def update(self, ts: TextureSet) -> bool:
-        """Offer the set just learned (at the tracked pose); True when it became a keyframe."""
+        """Offer the set just learned (at the tracked pose); True when it became a keyframe. Only the
+        cropped images are kept."""
         vis = ts.face_visible
         if self.covered is None:
             new = vis.copy()
@@ -324,47 +326,35 @@ class AnchorBank:
             seen = np.maximum((vis & w).sum(axis=1), 1)
             if not np.any((new & w).sum(axis=1) >= self.min_new * seen):
                 return False
-        rows = sum(int(b[3] - b[1]) + 4 for b in self._crops(ts, new) if b is not None)
+        entries = []
+        for c, img in enumerate(ts.images):
+            if not new[c].any():
+                continue
+            h, w = img.shape[:2]
+            uv = ts.uv[c]
+            used = uv[np.unique(self.faces[new[c]])]
+            lo = np.clip(np.floor(used.min(axis=0)) - self.crop_pad, 0, [w - 1, h - 1]).astype(int)
+            hi = np.clip(np.ceil(used.max(axis=0)) + self.crop_pad + 1, lo + 1, [w, h]).astype(int)
+            entries.append((c, np.array(img[lo[1]:hi[1], lo[0]:hi[0]]), uv - lo.astype(np.float32), new[c],
+                            np.where(new[c], ts.face_area[c], 0.0).astype(np.float32)))
+        rows = sum(e[1].shape[0] + 4 for e in entries)
         if self.keyframes and self.rows + rows > self.max_rows:
             return False
         self.rows += rows
-        self.keyframes.append((ts, new))
+        self.keyframes.append((ts.frame, ts.part_color, entries))
         self.covered = new if self.covered is None else self.covered | new
         self._merged = None
         return True
-
-    def _crops(self, ts, new):
-        """Per camera the pixel box (x0, y0, x1, y1) around the triangles ``new[c]``, or None."""
-        out = []
-        for c, img in enumerate(ts.images):
-            if not new[c].any():
-                out.append(None)
-                continue
-            h, w = img.shape[:2]
-            uv = ts.uv[c][np.unique(self.faces[new[c]])]
-            lo = np.clip(np.floor(uv.min(axis=0)) - self.crop_pad, 0, [w - 1, h - 1]).astype(int)
-            hi = np.clip(np.ceil(uv.max(axis=0)) + self.crop_pad + 1, lo + 1, [w, h]).astype(int)
-            out.append((lo[0], lo[1], hi[0], hi[1]))
-        return out
 
     def texture_set(self) -> TextureSet:
         """The keyframes as one :class:`TextureSet` with :attr:`TextureSet.owner` (images cropped)."""
         if self._merged is None:
             if not self.keyframes:
                 raise MocapError("the anchor bank is empty: update() it with the first frame's textures")
-            images, uvs, fvis, farea, owner = [], [], [], [], []
-            for ts, new in self.keyframes:
-                for c, box in enumerate(self._crops(ts, new)):
-                    if box is None:
-                        continue
-                    x0, y0, x1, y1 = box
-                    images.append(np.ascontiguousarray(ts.images[c][y0:y1, x0:x1]))
-                    uvs.append(ts.uv[c] - np.array([x0, y0], np.float32))
-                    fvis.append(new[c])
-                    farea.append(np.where(new[c], ts.face_area[c], 0.0))
-                    owner.append(c)
-            first = self.keyframes[0][0]
-            self._merged = TextureSet(images=images, uv=np.array(uvs, np.float32), face_visible=np.array(fvis),
-                                      face_area=np.array(farea, np.float32), part_color=first.part_color,
-                                      frame=first.frame, owner=np.array(owner, np.int64))
+            E = [e for k in self.keyframes for e in k[2]]
+            frame, part_color, _ = self.keyframes[0]
+            self._merged = TextureSet(images=[e[1] for e in E], uv=np.array([e[2] for e in E], np.float32),
+                                      face_visible=np.array([e[3] for e in E]),
+                                      face_area=np.array([e[4] for e in E], np.float32), part_color=part_color,
+                                      frame=frame, owner=np.array([e[0] for e in E], np.int64))
         return self._merged
