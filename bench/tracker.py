@@ -202,7 +202,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                                             speculative=args.speculative, **extra),
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
-                       twist_in_forearm=args.twist_in_forearm, scan=args.scan, recover=args.recover, background=args.background,
+                       twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs),
@@ -236,8 +236,6 @@ def main(argv=None):
     ap.add_argument("--score-children", action="store_true",
                     help="the upper-arm search also scores the forearm and hand (they show its twist)")
     ap.add_argument("--scan", action="store_true", help="coarse start grid before each forearm search (TrackOptions.scan)")
-    ap.add_argument("--recover", action="store_true",
-                    help="wide re-search of a part whose criterion jumps (TrackOptions.recover)")
     ap.add_argument("--twist-in-forearm", action="store_true",
                     help="the forearm search re-searches the shoulder twist too (TrackOptions.twist_in_forearm)")
     ap.add_argument("--step-scale", type=float, default=1.0, help="multiplies the initial simplex steps")
@@ -284,7 +282,7 @@ def main(argv=None):
         args.anchor_keyframes = DEFAULT_ANCHOR_KEYFRAMES
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
-        f"anchor keyframes {args.anchor_keyframes}, recover {args.recover}, skinning {'linear blend' if args.lbs else 'rigid'}")
+        f"anchor keyframes {args.anchor_keyframes}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]

@@ -80,10 +80,6 @@ class TrackOptions:
         (axial rotation of the upper arm), which is nearly invisible on the upper arm itself (a
         cylinder) but turns the plane the forearm bends in; the upper arm rides along. Off by
         default: on bench/tracker.py it helped one arm and hurt the other.
-    recover : bool, beyond the thesis: when a part search ends clearly worse than that part's recent
-        frames (:data:`RECOVER_FACTOR`), score a wide grid (:data:`RECOVER_GRID_DEG`) in two batched
-        passes and search again from its best point if that is better (:data:`SCAN_MARGIN`); the
-        better of the two results is kept. Against losing an arm to one bad frame.
     scan : bool, beyond the thesis (off by default: no measured gain yet on bench/tracker.py): before
         each forearm search, one batched renderer pass scores a coarse grid around the start
         (:data:`SCAN_GRID_DEG`: elbow +-15 deg x forearm twist +-40 deg) and the search starts from its
@@ -130,7 +126,6 @@ class TrackOptions:
     hand_in_forearm: bool = True
     twist_in_forearm: bool = False
     scan: bool = False
-    recover: bool = False
     step_scale: float = 1.0
     torso_check: bool = True
     torso_check_every: int = 5
@@ -146,7 +141,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "recover", "step_scale", "background", "smooth", "anchor", "anchor_keyframes",
+                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -229,19 +224,6 @@ ANCHOR_GATE_FRAMES = 20
 ANCHOR_GATE times its median over the last ANCHOR_GATE_FRAMES frames (a lost arm is not anchored)."""
 
 
-RECOVER_FACTOR = 1.3
-"""``TrackOptions.recover``: a part search whose best criterion is above this factor times the part's
-median over the last ANCHOR_GATE_FRAMES frames is taken for lost and searched again from a wide grid."""
-
-RECOVER_GRID_DEG = {"upper_arm": {0: (-30.0, -15.0, 0.0, 15.0, 30.0), 1: (-30.0, -15.0, 0.0, 15.0, 30.0),
-                                  2: (-40.0, 0.0, 40.0)},
-                    "forearm": {3: "range", 4: (-75.0, -50.0, -25.0, 0.0, 25.0, 50.0, 75.0)}}
-"""The recovery grid per stage (DOF index -> offsets in degrees from the search's result, or "range":
-RECOVER_RANGE_STEPS values across the DOF's limits): 75 upper-arm and 77 forearm hypotheses, two
-batched renderer passes."""
-RECOVER_RANGE_STEPS = 11
-
-
 SCAN_MARGIN = 0.95
 """A grid point replaces the start only when its criterion is below this fraction of the start's."""
 
@@ -262,18 +244,6 @@ def _scan_start(obj, x0, free, stage, lower, upper):
     j = int(np.argmin(np.abs(X - x0).sum(axis=1)))  # the start itself (offset 0)
     # hysteresis: leave the start only for a clearly better point (the criterion's noise floor)
     return (X[i] if E[i] < SCAN_MARGIN * E[j] else X[j]), len(X)
-
-
-def _recovery_grid(stage, x, free, lower, upper):
-    """(n, len(free)) hypotheses of the stage's recovery grid around ``x`` (the free DOFs' values)."""
-    grid = RECOVER_GRID_DEG.get(stage, {})
-    axes = []
-    for j, i in enumerate(free):
-        g = grid.get(i, (0.0,))
-        axes.append(np.linspace(lower[j], upper[j], RECOVER_RANGE_STEPS) if g == "range"
-                    else x[j] + np.radians(g))
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(free))
-    return np.unique(np.clip(X, lower, upper), axis=0)
 
 
 def _stages(opt):
@@ -306,7 +276,7 @@ def _depth_maps(renderer, pose, root_offset):
 
 
 def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_factor, root_offset,
-                 scan_stage=None, smooth=0.0, recover=None):
+                 scan_stage=None, smooth=0.0):
     """One part search: the static body rendered once (``begin_part``), then the free DOFs searched.
 
     Parameters
@@ -314,8 +284,7 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     params : (5,) the arm's start parameters (radians); free : DOF indices searched; bones : the
     bones that move (their subtree too); masks : scored part ids; options : AnnealOptions;
     step_factor : multiplies the DOFs' initial steps; scan_stage : stage name whose coarse start grid
-    is scored first (:func:`_scan_start`), or None; recover : (stage name, criterion threshold): above
-    it, the stage's recovery grid is scored and searched from (``TrackOptions.recover``), or None.
+    is scored first (:func:`_scan_start`), or None.
 
     Returns
     -------
@@ -335,18 +304,6 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
         out[f] = res.x
         n_evals += res.n_evals
         n_calls += res.n_calls
-        if recover is not None and res.f > recover[1]:
-            X = _recovery_grid(recover[0], res.x, free, lo, hi)
-            E = obj(X)
-            n_evals += len(X)
-            n_calls += 1
-            i = int(np.argmin(E))
-            if E[i] < SCAN_MARGIN * res.f:
-                res2 = minimize(obj, X[i], arm.step[f] * step_factor, lo, hi, options)
-                n_evals += res2.n_evals
-                n_calls += res2.n_calls
-                if res2.f < res.f:
-                    out[f] = res2.x
     else:
         obj(params[None, f])
     renderer.end_part()
@@ -476,12 +433,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                     masks += [_part_id(f"hand_{s}")]
                 so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
                                       + (s == "r")})
-                h = hist.get(part, ())
-                rec = ((stage, RECOVER_FACTOR * float(np.median(h[-ANCHOR_GATE_FRAMES:])))
-                       if opt.recover and len(h) >= 3 else None)
                 cur[s], obj, ne, nc = _search_part(renderer, a, pose, cur[s], free, bones, masks, so,
                                                    opt.step_scale, root_offset, stage if opt.scan else None,
-                                                   opt.smooth, rec)
+                                                   opt.smooth)
                 n_evals += ne
                 n_calls += nc
                 pose = a.apply(pose, cur[s])[0]
