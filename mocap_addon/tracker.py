@@ -254,6 +254,14 @@ def _stages(opt):
     return tuple((part, tuple(sorted(set(idx) | {2})) if part == "forearm" else idx) for part, idx in STAGES)
 
 
+def _steady(crit, hist):
+    """True when every part's criterion this frame (``crit``: part -> value) is at most
+    :data:`ANCHOR_GATE` times its median over its last :data:`ANCHOR_GATE_FRAMES` frames (``hist``: part
+    -> list of values); parts with fewer than 3 past frames do not count."""
+    return all(c <= ANCHOR_GATE * np.median(hist[p][-ANCHOR_GATE_FRAMES:]) for p, c in crit.items()
+               if len(hist.get(p, ())) >= 3)
+
+
 def _anchor_bank(learner, opt, arms):
     """The :class:`AnchorBank` of a take: keyframes count the tracked arms' triangles."""
     faces = learner.faces
@@ -472,9 +480,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             textures.update(frame, skin(rig, pose, rigid=rigid, root_offset=root_offset), images, depth=depth)
             renderer.set_textures(textures.textures)
             # a keyframe is anchored for good: only from a frame whose fit looks as good as usual
-            steady = all(crit[p] <= ANCHOR_GATE * np.median(hist[p][-ANCHOR_GATE_FRAMES:]) for p in crit
-                         if len(hist.get(p, ())) >= 3)
-            if bank is not None and steady and bank.update(textures.textures):
+            if bank is not None and _steady(crit, hist) and bank.update(textures.textures):
                 renderer.set_anchor(bank.texture_set(), opt.anchor)
         for p, c in crit.items():
             hist.setdefault(p, []).append(c)

@@ -170,3 +170,12 @@ def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig
                 {"anchor_keyframes": 2.5}):
         with pytest.raises(MocapError, match=f"tracking.{next(iter(bad))}"):
             TrackOptions.from_dict(bad)
+
+
+def test_anchor_keyframes_are_gated_on_a_steady_fit():
+    from mocap_addon.tracker import ANCHOR_GATE, _steady
+
+    hist = {"forearm_l": [10.0] * 30 + [100.0, 100.0], "upper_arm_l": [5.0, 6.0]}
+    assert _steady({"forearm_l": 10.0 * ANCHOR_GATE, "upper_arm_l": 50.0}, hist)   # too little history: ignored
+    assert not _steady({"forearm_l": 10.0 * ANCHOR_GATE + 0.1, "upper_arm_l": 5.0}, hist)
+    assert _steady({}, hist)
