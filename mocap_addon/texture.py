@@ -322,9 +322,9 @@ class AnchorBank:
             if len(self.keyframes) >= self.max_keyframes:
                 return False
             new = vis & ~self.covered
-            w = np.ones(vis.shape[1], bool) if self.interest is None else self.interest
-            seen = np.maximum((vis & w).sum(axis=1), 1)
-            if not np.any((new & w).sum(axis=1) >= self.min_new * seen):
+            counts = np.ones(vis.shape[1], bool) if self.interest is None else self.interest
+            seen = np.maximum((vis & counts).sum(axis=1), 1)
+            if not np.any((new & counts).sum(axis=1) >= self.min_new * seen):
                 return False
         entries = []
         for c, img in enumerate(ts.images):
@@ -337,7 +337,7 @@ class AnchorBank:
             hi = np.clip(np.ceil(used.max(axis=0)) + self.crop_pad + 1, lo + 1, [w, h]).astype(int)
             entries.append((c, np.array(img[lo[1]:hi[1], lo[0]:hi[0]]), uv - lo.astype(np.float32), new[c],
                             np.where(new[c], ts.face_area[c], 0.0).astype(np.float32)))
-        rows = sum(e[1].shape[0] + 4 for e in entries)
+        rows = sum(e[1].shape[0] + 4 for e in entries)   # + the atlas's 2-pixel padding above and below
         if self.keyframes and self.rows + rows > self.max_rows:
             return False
         self.rows += rows

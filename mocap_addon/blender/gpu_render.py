@@ -274,7 +274,8 @@ class GPUPartRenderer:
     def _check_textures(self, textures, what="textures"):
         owner = getattr(textures, "owner", None)
         if owner is not None:
-            if len(owner) != len(textures.images) or (len(owner) and (owner.min() < 0 or owner.max() >= len(self.cameras))):
+            bad = len(owner) and (owner.min() < 0 or owner.max() >= len(self.cameras))
+            if len(owner) != len(textures.images) or bad:
                 raise MocapError(f"{what}: the images' cameras {list(owner)} do not match the renderer's "
                                  f"{len(self.cameras)} cameras")
         elif len(textures.images) != len(self.cameras):
