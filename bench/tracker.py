@@ -252,7 +252,8 @@ def main(argv=None):
     ap.add_argument("--smooth", type=float, default=0.0,
                     help="temporal prior weight (TrackOptions.smooth; 0 = off)")
     ap.add_argument("--anchor", type=float, default=None,
-                    help="weight 0..1 of the first frame's texture in the criterion (TrackOptions.anchor; default "
+                    help="weight 0..1 of the anchor texture (first frame + keyframes) in the criterion "
+                         "(TrackOptions.anchor; default "
                          "the tracker's DEFAULT_ANCHOR; 0 = off, the thesis's criterion)")
     ap.add_argument("--anchor-keyframes", type=int, default=None,
                     help="texture sets the anchor may hold (TrackOptions.anchor_keyframes; default the tracker's "

@@ -69,8 +69,9 @@ class MOCAP_OT_track(bpy.types.Operator):
     max_evals: bpy.props.IntProperty(name="Evaluations per part", default=60, min=10, max=5000,
                                      description="Criterion evaluations per body part and frame")
     predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)
-    anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.3,  # tracker.DEFAULT_ANCHOR min=0.0, max=1.0,
-                                    description="Weight of the first frame's texture in the image criterion, "
+    anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.3, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR
+                                    description="Weight of the anchor texture (the first frame's, plus "
+                                                "keyframes) in the image criterion, "
                                                 "against drift of the textures re-learned every frame "
                                                 "(0 = the thesis's criterion)")
     anchor_keyframes: bpy.props.IntProperty(name="Anchor keyframes", default=32,  # tracker.DEFAULT_ANCHOR_KEYFRAMES

@@ -103,7 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="experimental: weight of a background term (intensity units per part pixel that looks "
                         "like the background learned so far); default 0 = off, the thesis's criterion")
     t.add_argument("--anchor", type=float, default=None, metavar="W",
-                   help="weight 0..1 of the first frame's texture in the criterion, against drift (default: "
+                   help="weight 0..1 of the anchor texture (the first frame's, plus keyframes) in the criterion, "
+                        "against drift (default: "
                         "the tracker's, see README; 0 = the thesis's criterion)")
     t.add_argument("--anchor-keyframes", type=int, default=None, metavar="N",
                    help="texture sets the anchor may hold: later frames showing arm surface it never saw are "

@@ -61,6 +61,8 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     props = bpy.ops.mocap.track.get_rna_type().properties
     assert props["anchor"].default == pytest.approx(DEFAULT_ANCHOR)   # the redo panel's default is the engine's
     assert props["anchor_keyframes"].default == DEFAULT_ANCHOR_KEYFRAMES
+    assert (props["anchor"].hard_min, props["anchor"].hard_max) == (0.0, 1.0)   # the engine's valid range
+    assert props["anchor_keyframes"].hard_min == 1
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
     b = rig.bone_names[ArmDofs(rig, "l").fore[0]]
