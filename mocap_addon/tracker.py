@@ -37,8 +37,8 @@ start is already close), most of the budget left to the T = 0 polish (bench/trac
 
 
 DEFAULT_ANCHOR = 0.3
-"""Default weight of the first frame's texture in the criterion (``TrackOptions.anchor``): on
-bench/tracker.py (4 annealing seeds) 0.3 cut the left arm's mean elbow error from 24.6 to 6.1 deg and
+"""Default weight of the anchor texture in the criterion (``TrackOptions.anchor``): on
+bench/tracker.py (4 annealing seeds, the first frame's texture as anchor) 0.3 cut the left arm's mean elbow error from 24.6 to 6.1 deg and
 the right arm's from 10.3 to 7.6 deg; 0.2, 0.4 and 0.5 gave a higher sum of the two (README)."""
 
 
@@ -98,7 +98,8 @@ class TrackOptions:
         tests/blender/test_track_gpu.py it lost the right arm (README). Used when the renderer has
         ``set_background`` and ``depth_maps`` (the GPU renderer).
     anchor : float in 0..1, beyond the thesis: weight of a fixed *anchor* texture, the first frame's
-        (learned at the pre-positioned pose), in the criterion: each part pixel's error is
+        (learned at the pre-positioned pose) plus its keyframes (``anchor_keyframes``), in the
+        criterion: each part pixel's error is
         ``(1 - anchor) |synt - real| + anchor |synt_anchor - real|``. The textures re-learned at the
         tracked pose follow shading and newly visible surfaces but carry every error forward (the
         estimate drifts); the anchor does not drift (online + offline information, as in keyframe

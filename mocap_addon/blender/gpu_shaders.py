@@ -8,8 +8,9 @@ Conventions shared with ``gpu_render``:
   rows of bone ``b``'s (3 x 4) skinning matrix; texel ``3 B + v`` holds view ``v``'s window shift
   ``(dx, dy)`` (framebuffer = ROI window coordinates + shift), texel ``3 B + 2 v + 1`` the valid
   framebuffer rectangle ``(x0, y0, x1, y1)`` of that hypothesis' tile.
-* Atlas texture coordinates ``uvt`` (and ``uvt2`` into ``atlas2``, the anchor texture set's) are continuous texel coordinates (texel centre at i + 0.5, GL
-  row 0 = atlas bottom); ``uvt.x < 0`` selects the per-vertex fallback colour.
+* Atlas texture coordinates ``uvt`` (and ``uvt2`` into ``atlas2``, the anchor texture set's) are
+  continuous texel coordinates (texel centre at i + 0.5, GL row 0 = atlas bottom); ``uvt.x < 0``
+  selects the per-vertex fallback colour.
 * ``static_zl`` (RGBA32F): r = camera depth z of the static body (1e30 = empty), g = label.
 """
 from __future__ import annotations
