@@ -203,7 +203,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        predict=not args.no_predict, torso_check_every=10, polish_evals=args.polish,
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
-                       smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes)
+                       smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
+                       region=args.region)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
@@ -258,6 +259,9 @@ def main(argv=None):
     ap.add_argument("--anchor-keyframes", type=int, default=None,
                     help="texture sets the anchor may hold (TrackOptions.anchor_keyframes; default the tracker's "
                          "DEFAULT_ANCHOR_KEYFRAMES; 1 = the first frame's only)")
+    ap.add_argument("--region", type=float, default=None,
+                    help="weight 0..1 of the region term (TrackOptions.region; default the tracker's DEFAULT_REGION; "
+                         "0 = off)")
     ap.add_argument("--lbs", action="store_true",
                     help="linear-blend skinning in the renderer and texture learning (default: rigid, the thesis's)")
     ap.add_argument("--oracle-textures", action="store_true",
@@ -276,14 +280,16 @@ def main(argv=None):
     from mocap_addon.skeleton import identity_pose
 
     w, h = (int(x) for x in args.size.split("x"))
-    from mocap_addon.tracker import DEFAULT_ANCHOR, DEFAULT_ANCHOR_KEYFRAMES
+    from mocap_addon.tracker import DEFAULT_ANCHOR, DEFAULT_ANCHOR_KEYFRAMES, DEFAULT_REGION
+    if args.region is None:
+        args.region = DEFAULT_REGION
     if args.anchor is None:
         args.anchor = DEFAULT_ANCHOR
     if args.anchor_keyframes is None:
         args.anchor_keyframes = DEFAULT_ANCHOR_KEYFRAMES
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
-        f"anchor keyframes {args.anchor_keyframes}, skinning {'linear blend' if args.lbs else 'rigid'}")
+        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]

@@ -42,6 +42,12 @@ bench/tracker.py (4 annealing seeds, the first frame's texture as anchor) 0.3 cu
 the right arm's from 10.3 to 7.6 deg; 0.2, 0.4 and 0.5 gave a higher sum of the two (README)."""
 
 
+DEFAULT_REGION = 0.0
+"""Default weight of the region term (``TrackOptions.region``): off. On bench/tracker.py (8 annealing
+seeds) 0.1 lowered the sum of the six mean errors from 93.9 to 83.8 deg, but on the 160x120 clip of
+tests/blender/test_track_gpu.py it lost the right arm in 2 of 4 seeds (README)."""
+
+
 DEFAULT_ANCHOR_KEYFRAMES = 32
 """Default cap on the anchor's texture sets (``TrackOptions.anchor_keyframes``): on bench/tracker.py (4
 annealing seeds) growing the anchor this way, gated on a steady fit, lowered the sum of the six mean
@@ -110,6 +116,13 @@ class TrackOptions:
         cameras enough arm surface no earlier keyframe showed them (each triangle anchored once, in
         the first keyframe that saw it), taken only from frames whose fit is steady (:data:`ANCHOR_GATE`);
         1 = the first frame's texture only. Default :data:`DEFAULT_ANCHOR_KEYFRAMES`.
+    region : float in 0..1, beyond the thesis: weight of the *region* term: each part pixel's error
+        (after the anchor's mix) becomes ``(1 - region) e + region |part colour - real|``, the part
+        colour being the body part's mean texture colour (the anchor's, fixed). It does not depend on
+        where the texture sits on the surface, so it keeps showing the part's outline against the
+        background when the textures drift. Experimental; 0 = off (the thesis; the default,
+        :data:`DEFAULT_REGION`). Used
+        when the renderer has ``set_region`` (the GPU renderer).
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -135,6 +148,7 @@ class TrackOptions:
     smooth: float = 0.0
     anchor: float = DEFAULT_ANCHOR
     anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
+    region: float = DEFAULT_REGION
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -142,7 +156,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes",
+                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -153,7 +167,7 @@ class TrackOptions:
                 raise MocapError(f"tracking.arms: {a!r} is not 'l' or 'r'")
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
-        for k, hi in (("anchor", 1.0), ("smooth", None), ("background", None)):
+        for k, hi in (("anchor", 1.0), ("region", 1.0), ("smooth", None), ("background", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         return cls(arms=arms, search=search, dofs=dofs, **d)
@@ -389,6 +403,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         from .background import BackgroundPlates
 
         plates = BackgroundPlates(renderer.cameras)
+    if hasattr(renderer, "set_region"):
+        renderer.set_region(opt.region)
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
         renderer.set_frame(images)

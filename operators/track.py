@@ -80,6 +80,11 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                         "arm surface the anchor never saw are added (1 = the first "
                                                         "frame's texture only)")
 
+    region: bpy.props.FloatProperty(name="Region term", default=0.0, min=0.0, max=1.0,  # tracker.DEFAULT_REGION
+                                    description="Experimental: weight of the region term, each part pixel also "
+                                                "compared with the part's mean colour, which shows the arm's "
+                                                "outline even where the textures drifted (0 = off)")
+
     _timer = None
     _gen = None
 
@@ -102,7 +107,8 @@ class MOCAP_OT_track(bpy.types.Operator):
         from ..mocap_addon.tracker import TRACK_SEARCH_DEFAULTS
         opt = TrackOptions(search=AnnealOptions(**{**TRACK_SEARCH_DEFAULTS, "method": self.method,
                                                    "max_evals": self.max_evals}), predict=self.predict,
-                           anchor=self.anchor, anchor_keyframes=self.anchor_keyframes)
+                           anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
+                           region=self.region)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

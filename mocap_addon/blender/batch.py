@@ -106,6 +106,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weight 0..1 of the anchor texture (the first frame's, plus keyframes) in the criterion, "
                         "against drift (default: "
                         "the tracker's, see README; 0 = the thesis's criterion)")
+    t.add_argument("--region", type=float, default=None, metavar="W",
+                   help="experimental: weight 0..1 of the region term (each part pixel also compared with the "
+                        "part's mean colour, which shows its outline even where textures drifted); default 0 = "
+                        "off, see README")
     t.add_argument("--anchor-keyframes", type=int, default=None, metavar="N",
                    help="texture sets the anchor may hold: later frames showing arm surface it never saw are "
                         "added (default: the tracker's, see README; 1 = the first frame's texture only)")

@@ -201,6 +201,7 @@ class GPUPartRenderer:
         self._targets = {}
         self.textures = None
         self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
+        self.region_weight = 0.0
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
@@ -312,6 +313,16 @@ class GPUPartRenderer:
             self.anchor, self.anchor_weight = textures, float(weight)
         if self.textures is not None:
             self._rebuild_vbos()
+
+    def set_region(self, weight) -> None:
+        """Beyond the thesis: weight 0..1 of the *region* term. Each part pixel's error (after the anchor's
+        mix) becomes ``(1 - weight) e + weight |part colour - real|``, the part colour being the body
+        part's mean texture colour (the anchor set's when there is one, its first frame's): it does not
+        depend on where the texture sits on the surface, so it shows the part's outline against the
+        background even where the textures drifted. 0 = off (the thesis's criterion)."""
+        if not 0.0 <= float(weight) <= 1.0:
+            raise MocapError(f"region weight must be between 0 and 1, got {weight}")
+        self.region_weight = float(weight)
 
     def _rebuild_vbos(self):
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
@@ -429,7 +440,7 @@ class GPUPartRenderer:
         for k, v in (extra or {}).items():
             if isinstance(v, int):
                 shader.uniform_int(k, v)
-            elif isinstance(v, tuple):
+            elif isinstance(v, (tuple, float)):
                 shader.uniform_float(k, v)
             else:
                 shader.uniform_sampler(k, v)
@@ -664,7 +675,8 @@ class GPUPartRenderer:
             rects[:, v] = np.where(empty, 0.0, np.concatenate([lo, hi], axis=1))
         data = self._data_texture(S, shifts, rects)
         t = self._pass_target("tiles", FW, FH)
-        sh = gpu_shaders.get("crit" + self._variant + ("_anchor" if self.anchor is not None else ""))
+        sh = gpu_shaders.get("crit" + self._variant + ("_anchor" if self.anchor is not None else ""),
+                             region=self.region_weight)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, FW, FH)
             t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)

@@ -11,6 +11,8 @@ Conventions shared with ``gpu_render``:
 * Atlas texture coordinates ``uvt`` (and ``uvt2`` into ``atlas2``, the anchor texture set's) are
   continuous texel coordinates (texel centre at i + 0.5, GL row 0 = atlas bottom); ``uvt.x < 0``
   selects the per-vertex fallback colour.
+* ``fcol`` / ``fcol2``: the fallback colour is the vertex's body part's mean texture colour (the
+  region term compares every part pixel with it, ``region_w``).
 * ``static_zl`` (RGBA32F): r = camera depth z of the static body (1e30 = empty), g = label.
 """
 from __future__ import annotations
@@ -53,14 +55,16 @@ vec3 sample_atlas(vec2 t)
 """
 
 
-def _puppet_info(mode, rigid=False, anchor=False):
+def _puppet_info(mode, rigid=False, anchor=False, region=0.0):
     """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
     ``rigid``: skin by the first (dominant) bone only; ``anchor`` ('crit' only): also compare with the
-    anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it)."""
+    anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it); ``region``
+    ('crit' only): the region term's weight, compiled in (0 = no region term)."""
     import gpu
 
     iface = gpu.types.GPUStageInterfaceInfo(
-        f"mocap_puppet_{mode}{'_rigid' if rigid else ''}{'_anchor' if anchor else ''}_iface")
+        f"mocap_puppet_{mode}{'_rigid' if rigid else ''}{'_anchor' if anchor else ''}"
+        f"{f'_region{int(round(region * 1e6))}' if region else ''}_iface")
     iface.smooth("VEC2", "v_uvt")
     iface.smooth("VEC3", "v_fcol")
     if anchor:
@@ -101,6 +105,11 @@ def _puppet_info(mode, rigid=False, anchor=False):
         # more; ``anchor`` in 0..1 mixes in the error against the anchor texture (uvt2 / fcol2; ANCHOR variant)
         info.sampler(4, "FLOAT_2D", "bg")
         info.push_constant("VEC4", "bgparams")
+        if region:
+            # region term weight 0..1, a compile-time constant (the push constants are at their 128-byte
+            # minimum): mixes in the error against the part's flat mean colour (fcol2 with the anchor,
+            # fcol without), a cue that does not depend on where the texture sits on the surface
+            info.define("REGION_W", f"{float(region):.6f}")
         if anchor:
             info.sampler(5, "FLOAT_2D", "atlas2")   # the anchor texture set's atlas
         info.fragment_out(0, "VEC4", "out_terms")
@@ -154,6 +163,16 @@ void main()
   {
     vec3 synt2 = (v_uvt2.x < 0.0) ? v_fcol2 : texture(atlas2, v_uvt2 / vec2(textureSize(atlas2, 0))).rgb;
     e = mix(e, dot(abs(synt2 - rl), vec3(85.0)), bgparams.w);
+  }
+#endif
+#ifdef REGION_W
+  {
+#ifdef ANCHOR
+    vec3 flat_col = v_fcol2;
+#else
+    vec3 flat_col = v_fcol;
+#endif
+    e = mix(e, dot(abs(flat_col - rl), vec3(85.0)), REGION_W);
   }
 #endif
   if (bgparams.x > 0.0) {
@@ -250,12 +269,21 @@ _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_i
              "reduce": _reduce_info, "flat": _flat_info}
 
 
-def get(name):
+def get(name, region=0.0):
     """The cached ``GPUShader`` ``name`` ('static', 'crit', '..._rigid', 'crit..._anchor', 'reduce', 'flat'),
-    created on first use."""
+    created on first use; ``region`` > 0 (a 'crit' shader): the variant with that region-term weight
+    compiled in (one shader per weight in use)."""
     import gpu
 
-    sh = _CACHE.get(name)
+    region = float(region)
+    key = (name, region)
+    sh = _CACHE.get(key)
     if sh is None:
-        sh = _CACHE[name] = gpu.shader.create_from_info(_BUILDERS[name]())
+        if region:
+            if not name.startswith("crit"):
+                raise ValueError(f"shader {name!r} has no region term")
+            info = _puppet_info("crit", "_rigid" in name, "_anchor" in name, region)
+        else:
+            info = _BUILDERS[name]()
+        sh = _CACHE[key] = gpu.shader.create_from_info(info)
     return sh

@@ -344,7 +344,7 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
     out = {"tracking": {
         "method": inputs.options.search.method, "max_evals_per_part": inputs.options.search.max_evals,
         "background_weight": inputs.options.background, "anchor_weight": inputs.options.anchor,
-        "anchor_keyframes": inputs.options.anchor_keyframes, "anchor_frames": list(result.anchor_frames),
+        "anchor_keyframes": inputs.options.anchor_keyframes, "region_weight": inputs.options.region, "anchor_frames": list(result.anchor_frames),
         "smooth": inputs.options.smooth, "twist_in_forearm": inputs.options.twist_in_forearm,
         "arms": list(inputs.sides), "views": [c.name for c in inputs.cameras],
         "frame_start": inputs.frames[0], "frame_end": inputs.frames[-1], "frames_tracked": len(result.frames),

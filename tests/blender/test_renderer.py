@@ -412,3 +412,61 @@ def test_anchor_texture_mixes_the_two_texture_errors(rig):
     assert np.allclose(crit(ts_b, bank.texture_set(), 1.0).error, ea, atol=0.05)
     assert bank.update(ts_b)   # min_new 0: a keyframe even without new triangles (none are new)
     assert np.allclose(crit(ts_b, bank.texture_set(), 1.0).error, ea, atol=0.05)
+
+
+def test_region_term_compares_part_pixels_with_the_part_colour(rig):
+    """The region term (beyond the thesis) mixes in |part colour - real| per part pixel, the part colour
+    being the part's mean texture colour (the anchor set's when there is one): at weight 1 the error is
+    that mean over the searched part's visible pixels (checked on the CPU from a label render), and it
+    mixes linearly with the texture and anchor errors."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (200, 150)
+    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
+            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
+    rng = np.random.default_rng(11)
+    ua = rig.role_bones("upper_arm_l")
+    part = PARTS.index("upper_arm_l")
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True)
+
+    def noise():
+        return {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
+
+    ts_a = r.learn_textures(noise(), pose)
+    frame, labels = {}, []
+    for v, c in enumerate(cams):
+        img, lab, _ = r.render(pose, v)
+        frame[c.name] = np.where(lab[..., None] > 0, img, np.uint8(100))
+        labels.append(lab)
+    ts_b = r.learn_textures({k: v // 2 for k, v in noise().items()}, pose)   # darker: other part colours
+    r.set_frame(frame)
+
+    def crit(textures, anchor=None, w=0.0, region=0.0):
+        r.set_textures(textures)
+        r.set_anchor(anchor, w)
+        r.set_region(region)
+        r.begin_part(ua, pose)
+        res = r.evaluate(pose[None])
+        r.end_part()
+        return float(res.error[0])
+
+    # CPU: the part's pixels in the label renders, compared with set B's flat part colour
+    num = den = 0.0
+    for v, c in enumerate(cams):
+        m = labels[v] == part + 1
+        d = np.abs(frame[c.name][m].astype(np.float64) - 255.0 * ts_b.part_color[part]).mean(axis=1)
+        num, den = num + d.sum(), den + m.sum()
+    assert den > 200
+    e_region_b = crit(ts_b, region=1.0)
+    assert abs(e_region_b - num / den) < 0.02 * num / den + 0.5
+    ea, eb = crit(ts_a), crit(ts_b)
+    assert crit(ts_b, region=0.0) == pytest.approx(eb, abs=1e-6)        # 0 = off
+    assert crit(ts_b, region=0.5) == pytest.approx(0.5 * eb + 0.5 * e_region_b, abs=0.05)
+    # with an anchor set the part colour is the anchor's (set A's), whatever the per-frame set
+    e_region_a = crit(ts_a, region=1.0)
+    assert abs(e_region_a - e_region_b) > 1.0
+    assert crit(ts_b, ts_a, 0.5, region=0.25) == pytest.approx(0.75 * 0.5 * (ea + eb) + 0.25 * e_region_a,
+                                                               abs=0.05)
+    with pytest.raises(Exception, match="region weight"):
+        r.set_region(1.5)

@@ -57,12 +57,14 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     monkeypatch.setattr(track_io, "make_renderer", fake_renderer)
     assert bpy.ops.mocap.track(method='nm', max_evals=60) == {'FINISHED'}
     assert made and made[0].n_evals > 0
-    from mocap_addon.tracker import DEFAULT_ANCHOR, DEFAULT_ANCHOR_KEYFRAMES
+    from mocap_addon.tracker import DEFAULT_ANCHOR, DEFAULT_ANCHOR_KEYFRAMES, DEFAULT_REGION
     props = bpy.ops.mocap.track.get_rna_type().properties
     assert props["anchor"].default == pytest.approx(DEFAULT_ANCHOR)   # the redo panel's default is the engine's
     assert props["anchor_keyframes"].default == DEFAULT_ANCHOR_KEYFRAMES
     assert (props["anchor"].hard_min, props["anchor"].hard_max) == (0.0, 1.0)   # the engine's valid range
     assert props["anchor_keyframes"].hard_min == 1
+    assert props["region"].default == pytest.approx(DEFAULT_REGION)
+    assert (props["region"].hard_min, props["region"].hard_max) == (0.0, 1.0)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
     b = rig.bone_names[ArmDofs(rig, "l").fore[0]]

@@ -166,8 +166,9 @@ def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig
     assert np.allclose(_Objective(Flat(), arm, identity_pose(sample_rig), start, idx)(X), 3.0)
     assert TrackOptions.from_dict({"smooth": 1.5, "anchor": 0.3}).smooth == 1.5
     assert TrackOptions.from_dict({"anchor_keyframes": 4}).anchor_keyframes == 4
+    assert TrackOptions.from_dict({"region": 0.25}).region == 0.25
     for bad in ({"anchor": 1.2}, {"smooth": -1}, {"anchor": "high"}, {"anchor_keyframes": 0},
-                {"anchor_keyframes": 2.5}):
+                {"anchor_keyframes": 2.5}, {"region": 1.5}, {"region": -0.1}):
         with pytest.raises(MocapError, match=f"tracking.{next(iter(bad))}"):
             TrackOptions.from_dict(bad)
 
@@ -179,3 +180,23 @@ def test_anchor_keyframes_are_gated_on_a_steady_fit():
     assert _steady({"forearm_l": 10.0 * ANCHOR_GATE, "upper_arm_l": 50.0}, hist)   # too little history: ignored
     assert not _steady({"forearm_l": 10.0 * ANCHOR_GATE + 0.1, "upper_arm_l": 5.0}, hist)
     assert _steady({}, hist)
+
+
+def test_region_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig):
+    """``TrackOptions.region`` is handed to a renderer with ``set_region`` (the GPU renderer) before the
+    first frame; a renderer without it (this mock, the CPU reference) tracks as before."""
+    from mocap_addon.tracker import DEFAULT_REGION
+
+    cams, arms, P, poses, start = setup
+
+    class WithRegion(MockRenderer):
+        def set_region(self, w):
+            self.log.append(("region", w))
+
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",),
+                       region=0.25)
+    r = WithRegion(sample_rig, cams, poses)
+    run(track(r, sample_rig, frame_images(cams, 1), start, opt))
+    assert r.log[0] == ("region", 0.25) and sum(e[0] == "region" for e in r.log) == 1
+    assert TrackOptions().region == DEFAULT_REGION
+    run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 1), start, opt))
