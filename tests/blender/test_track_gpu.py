@@ -32,7 +32,9 @@ def test_tracks_elbow_on_cycles_footage(clip):
     rig, cams, truth = clip["rig"], clip["video"], clip["poses"]
     clicks = bench.first_frame_clicks(rig, cams, truth[0], sigma=0.5)
     pre = prepose(rig, cams, clicks, identity_pose(rig))
-    r = GPUPartRenderer(rig, cams, occlusion_penalty=10.0)
+    from mocap_addon.blender.track_io import OCCLUSION_PENALTY
+
+    r = GPUPartRenderer(rig, cams, occlusion_penalty=OCCLUSION_PENALTY)   # what the CLI and the operator use
     learner = TextureLearner(cams, r.faces, rig.vertex_parts(), every=10)
 
     def frames():
