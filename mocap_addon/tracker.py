@@ -44,8 +44,8 @@ the right arm's from 10.3 to 7.6 deg; 0.2, 0.4 and 0.5 gave a higher sum of the 
 
 DEFAULT_REGION = 0.0
 """Default weight of the region term (``TrackOptions.region``): off. On bench/tracker.py (8 annealing
-seeds) 0.1 lowered the sum of the six mean errors from 93.9 to 83.8 deg, but on the 160x120 clip of
-tests/blender/test_track_gpu.py it lost the right arm in 2 of 4 seeds (README)."""
+seeds, occlusion penalty 10) 0.1 lowered the sum of the six mean errors from 93.9 to 83.8 deg, but on
+the 160x120 clip of tests/blender/test_track_gpu.py it lost the right arm in 2 of 4 seeds (README)."""
 
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
@@ -121,8 +121,7 @@ class TrackOptions:
         colour being the body part's mean texture colour (the anchor's, fixed). It does not depend on
         where the texture sits on the surface, so it keeps showing the part's outline against the
         background when the textures drift. Experimental; 0 = off (the thesis; the default,
-        :data:`DEFAULT_REGION`). Used
-        when the renderer has ``set_region`` (the GPU renderer).
+        :data:`DEFAULT_REGION`). Used when the renderer has ``set_region`` (the GPU renderer).
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their

@@ -440,7 +440,7 @@ class GPUPartRenderer:
         for k, v in (extra or {}).items():
             if isinstance(v, int):
                 shader.uniform_int(k, v)
-            elif isinstance(v, (tuple, float)):
+            elif isinstance(v, tuple):
                 shader.uniform_float(k, v)
             else:
                 shader.uniform_sampler(k, v)

@@ -12,7 +12,7 @@ Conventions shared with ``gpu_render``:
   continuous texel coordinates (texel centre at i + 0.5, GL row 0 = atlas bottom); ``uvt.x < 0``
   selects the per-vertex fallback colour.
 * ``fcol`` / ``fcol2``: the fallback colour is the vertex's body part's mean texture colour (the
-  region term compares every part pixel with it, ``region_w``).
+  region term, compiled in as ``REGION_W``, compares every part pixel with it).
 * ``static_zl`` (RGBA32F): r = camera depth z of the static body (1e30 = empty), g = label.
 """
 from __future__ import annotations

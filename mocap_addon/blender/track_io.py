@@ -249,7 +249,7 @@ OCCLUSION_PENALTY = 20.0
 renderer's default 40: on the bench footage a forearm that truly folds behind the body scored worse
 at its true pose than at a visible wrong pose with 40 (bench/tracker.py, --penalty; before the anchor
 texture). With the anchor keyframes, 8 annealing seeds of bench/tracker.py gave a sum of the six mean
-errors of 107.2 / 93.9 / 75.4 / 89.5 deg at 4 / 10 / 20 / 30, and the 160x120 clip of
+errors of 107.2 / 93.9 / 75.4 / 92.9 / 89.5 deg at 4 / 10 / 20 / 25 / 30, and the 160x120 clip of
 tests/blender/test_track_gpu.py a mean right elbow error over 4 seeds of 3.30 / 3.01 / 4.42 deg at
 10 / 20 / 30 (README)."""
 
@@ -348,7 +348,8 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
     out = {"tracking": {
         "method": inputs.options.search.method, "max_evals_per_part": inputs.options.search.max_evals,
         "background_weight": inputs.options.background, "anchor_weight": inputs.options.anchor,
-        "anchor_keyframes": inputs.options.anchor_keyframes, "region_weight": inputs.options.region, "anchor_frames": list(result.anchor_frames),
+        "anchor_keyframes": inputs.options.anchor_keyframes, "anchor_frames": list(result.anchor_frames),
+        "region_weight": inputs.options.region,
         "smooth": inputs.options.smooth, "twist_in_forearm": inputs.options.twist_in_forearm,
         "arms": list(inputs.sides), "views": [c.name for c in inputs.cameras],
         "frame_start": inputs.frames[0], "frame_end": inputs.frames[-1], "frames_tracked": len(result.frames),
