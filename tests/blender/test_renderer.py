@@ -25,6 +25,37 @@ def _cam(center, target, size, f, name):
     return Camera(make_K(f, size), R, t, size, name=name)
 
 
+def _front_pair(size):
+    """Two cameras 1.8 m apart in front of the body, both aimed at the left shoulder region."""
+    return [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
+            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
+
+
+def _noise_images(rng, cams):
+    """view name -> uniform RGB noise image of the camera's size (uint8)."""
+    return {c.name: (rng.random((c.size[1], c.size[0], 3)) * 255).astype(np.uint8) for c in cams}
+
+
+def _set_a_scene(rig, seed, size=(200, 150)):
+    """A GPU renderer on :func:`_front_pair` with a noise texture set A learned at the rest pose, and the
+    real frame: set A's puppet over a plain grey background.
+
+    Returns (renderer, cameras, rng, pose, set A, frame images, label images)."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    cams = _front_pair(size)
+    rng = np.random.default_rng(seed)
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True)
+    ts_a = r.learn_textures(_noise_images(rng, cams), pose)
+    frame, labels = {}, []
+    for v, c in enumerate(cams):
+        img, lab, _ = r.render(pose, v)
+        frame[c.name] = np.where(lab[..., None] > 0, img, np.uint8(100))
+        labels.append(lab)
+    return r, cams, rng, pose, ts_a, frame, labels
+
+
 def _arm_forward(rig, pose, side):
     """Pose with the upper arm ``side`` ('L'/'R') pointing forward (-Y), forearm straight."""
     pose = pose.copy()
@@ -195,8 +226,7 @@ def test_gpu_matches_numpy_reference(rig):
     from mocap_addon.reference_render import NumpyPartRenderer
 
     size = (160, 120)
-    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
-            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
+    cams = _front_pair(size)
     rng = np.random.default_rng(5)
     pose = identity_pose(rig)
     g = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=0.0, cull_back=False, mipmaps=False)
@@ -317,8 +347,7 @@ def test_background_term_charges_part_pixels_that_look_like_known_background(rig
     from mocap_addon.blender.gpu_render import BACKGROUND_MATCH, GPUPartRenderer
 
     size = (200, 150)
-    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
-            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
+    cams = _front_pair(size)
     rng = np.random.default_rng(6)
     ua = rig.role_bones("upper_arm_l")
     part = PARTS.index("upper_arm_l")
@@ -364,25 +393,9 @@ def test_anchor_texture_mixes_the_two_texture_errors(rig):
     """The anchor term (opt-in) compares each part pixel with a second, fixed texture set too:
     the error becomes (1 - w) |synt - real| + w |synt_anchor - real|, so at w = 1 the criterion is
     the anchor set's own criterion and at w = 0.5 the mean of the two, hypothesis by hypothesis."""
-    from mocap_addon.blender.gpu_render import GPUPartRenderer
-
-    size = (200, 150)
-    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
-            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
-    rng = np.random.default_rng(7)
+    r, cams, rng, pose, ts_a, frame, _ = _set_a_scene(rig, seed=7)
     ua = rig.role_bones("upper_arm_l")
-    pose = identity_pose(rig)
-    r = GPUPartRenderer(rig, cams, rigid=True)
-
-    def noise():
-        return {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
-
-    ts_a = r.learn_textures(noise(), pose)
-    frame = {}
-    for v, c in enumerate(cams):   # the real frame: set A's puppet over a plain background
-        img, lab, _ = r.render(pose, v)
-        frame[c.name] = np.where(lab[..., None] > 0, img, np.uint8(100))
-    ts_b = r.learn_textures(noise(), pose)   # the "recent" set: unrelated colours
+    ts_b = r.learn_textures(_noise_images(rng, cams), pose)   # the "recent" set: unrelated colours
     r.set_frame(frame)
     P = np.repeat(pose[None], 4, 0)
     for k in range(1, 4):
@@ -419,27 +432,10 @@ def test_region_term_compares_part_pixels_with_the_part_colour(rig):
     being the part's mean texture colour (the anchor set's when there is one): at weight 1 the error is
     that mean over the searched part's visible pixels (checked on the CPU from a label render), and it
     mixes linearly with the texture and anchor errors."""
-    from mocap_addon.blender.gpu_render import GPUPartRenderer
-
-    size = (200, 150)
-    cams = [_cam([0.8, -3.0, 1.3], [0.25, 0.0, 1.15], size, 300.0, "a"),
-            _cam([-1.0, -2.8, 1.6], [0.25, 0.0, 1.15], size, 300.0, "b")]
-    rng = np.random.default_rng(11)
+    r, cams, rng, pose, ts_a, frame, labels = _set_a_scene(rig, seed=11)
     ua = rig.role_bones("upper_arm_l")
     part = PARTS.index("upper_arm_l")
-    pose = identity_pose(rig)
-    r = GPUPartRenderer(rig, cams, rigid=True)
-
-    def noise():
-        return {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
-
-    ts_a = r.learn_textures(noise(), pose)
-    frame, labels = {}, []
-    for v, c in enumerate(cams):
-        img, lab, _ = r.render(pose, v)
-        frame[c.name] = np.where(lab[..., None] > 0, img, np.uint8(100))
-        labels.append(lab)
-    ts_b = r.learn_textures({k: v // 2 for k, v in noise().items()}, pose)   # darker: other part colours
+    ts_b = r.learn_textures({k: v // 2 for k, v in _noise_images(rng, cams).items()}, pose)   # darker part colours
     r.set_frame(frame)
 
     def crit(textures, anchor=None, w=0.0, region=0.0):
