@@ -249,7 +249,8 @@ OCCLUSION_PENALTY = 20.0
 renderer's default 40: on the bench footage a forearm that truly folds behind the body scored worse
 at its true pose than at a visible wrong pose with 40 (bench/tracker.py, --penalty; before the anchor
 texture). With the anchor keyframes, 8 annealing seeds of bench/tracker.py gave a sum of the six mean
-errors of 107.2 / 93.9 / 75.4 / 92.9 / 89.5 deg at 4 / 10 / 20 / 25 / 30, and the 160x120 clip of
+errors of 107.2 / 93.9 / 102.4 / 75.4 / 92.9 / 89.5 deg at 4 / 10 / 15 / 20 / 25 / 30 (a noisy
+curve: the tracker is chaotic), and the 160x120 clip of
 tests/blender/test_track_gpu.py a mean right elbow error over 4 seeds of 3.30 / 3.01 / 4.42 deg at
 10 / 20 / 30 (README)."""
 
