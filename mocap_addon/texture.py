@@ -302,8 +302,9 @@ class AnchorBank:
             raise MocapError(f"the anchor needs at least 1 keyframe, got {max_keyframes}")
         self.max_keyframes, self.min_new, self.crop_pad = int(max_keyframes), float(min_new), int(crop_pad)
         self.interest = None if interest is None else np.asarray(interest, bool)
-        self.keyframes = []          # per keyframe (frame, first set's part colours, [entries]); an entry
-        #                              is (camera, cropped image, uv (V, 2) in the crop, new (F,), area (F,))
+        self.keyframes = []          # per keyframe (frame, [entries]); an entry is
+        #                              (camera, cropped image, uv (V, 2) in the crop, new (F,), area (F,))
+        self.part_color = None       # (P, 3) the first keyframe's part colours (the fallback)
         self.covered = None          # (C, F) bool: some keyframe shows the triangle to that camera
         self._merged = None
 
@@ -341,7 +342,9 @@ class AnchorBank:
         if self.keyframes and self.rows + rows > self.max_rows:
             return False
         self.rows += rows
-        self.keyframes.append((ts.frame, ts.part_color, entries))
+        if not self.keyframes:
+            self.part_color = ts.part_color
+        self.keyframes.append((ts.frame, entries))
         self.covered = new if self.covered is None else self.covered | new
         self._merged = None
         return True
@@ -351,8 +354,8 @@ class AnchorBank:
         if self._merged is None:
             if not self.keyframes:
                 raise MocapError("the anchor bank is empty: update() it with the first frame's textures")
-            E = [e for k in self.keyframes for e in k[2]]
-            frame, part_color, _ = self.keyframes[0]
+            E = [e for k in self.keyframes for e in k[1]]
+            frame, part_color = self.keyframes[0][0], self.part_color
             self._merged = TextureSet(images=[e[1] for e in E], uv=np.array([e[2] for e in E], np.float32),
                                       face_visible=np.array([e[3] for e in E]),
                                       face_area=np.array([e[4] for e in E], np.float32), part_color=part_color,
