@@ -32,10 +32,11 @@ sys.path[:0] = [ROOT, os.path.join(ROOT, "bench")]
 BARS = {"elbow": 2.0, "swing": 3.0, "twist": 6.0}
 
 
-def calibrated_cameras(rig, stills, video_names, sigma=1.0, seed=0, log=print):
+def calibrated_cameras(rig, stills, video_names, sigma=1.0, seed=0, log=print, with_stills=False):
     """Cameras from C's calibration on clicks of the stills, registered to the model frame.
 
-    Returns (list of video Cameras in the model frame, dict of calibration figures).
+    Returns (list of video Cameras in the model frame, dict of calibration figures), and with
+    ``with_stills`` a third item: the calibrated still cameras (same order as ``stills``).
     """
     from mocap_addon.calib_truth import visible
     from mocap_addon.calibrate import View, calibrate, similarity_fit
@@ -61,15 +62,17 @@ def calibrated_cameras(rig, stills, video_names, sigma=1.0, seed=0, log=print):
     # reconstructed landmarks to the model's landmarks in its still pose
     common = [n for n in names if n in res.points]
     s, Rs, T = similarity_fit(np.array([res.points[n] for n in common]), X[[names.index(n) for n in common]])
-    out = []
     by = {c.name: c for c in stills}
     rot_err, pos_err = [], []
-    for n in video_names:
+
+    def registered(n):
         c = res.cameras[n]
         R = c.R @ Rs.T
-        t = s * c.t - R @ T
-        cam = c.copy(R=R, t=t, name=n)
-        out.append(cam)
+        return c.copy(R=R, t=s * c.t - R @ T, name=n)
+
+    out = [registered(n) for n in video_names]
+    for cam in out:
+        n = cam.name
         tc = by[n]
         rot_err.append(np.degrees(np.arccos(np.clip((np.trace(tc.R.T @ cam.R) - 1) / 2, -1, 1))))
         pos_err.append(np.linalg.norm(tc.center - cam.center))
@@ -77,7 +80,28 @@ def calibrated_cameras(rig, stills, video_names, sigma=1.0, seed=0, log=print):
             "video_cam_pos_err_m": pos_err, "focal_err_pct": [100 * (c.K[0, 0] / by[c.name].K[0, 0] - 1) for c in out]}
     log(f"calibration: mean reprojection {res.mean_error:.2f} px; video cameras: rotation error "
         f"{', '.join(f'{e:.2f}' for e in rot_err)} deg, position error {', '.join(f'{1000 * e:.0f}' for e in pos_err)} mm")
+    if with_stills:
+        return out, info, [registered(c.name) for c in stills]
     return out, info
+
+
+def stills_texture(rig, renderer, still_cams, fx, arms="lr", scale=1.0):
+    """The anchor's still texture (``tracker.track(still_textures=...)``): the 6 Cycles stills of the
+    subject in the capture stance, back-projected through the calibrated still cameras."""
+    import cv2
+
+    from mocap_addon.motions import still_pose
+    from mocap_addon.skeleton import skin
+    from mocap_addon.texture import still_textures
+    from mocap_addon.tracker import arm_interest
+
+    imgs = [cv2.cvtColor(cv2.imread(fx["still_images"][c.name]), cv2.COLOR_BGR2RGB) for c in still_cams]
+    names = [c.name for c in renderer.cameras]
+    owners = [names.index(c.name) if c.name in names else -1 for c in still_cams]
+    V = skin(rig, still_pose(rig), rigid=renderer.rigid)
+    return still_textures(still_cams, imgs, V, renderer.faces, rig.vertex_parts(), owners=owners,
+                          interest=arm_interest(renderer.faces, rig.vertex_parts(), arms),
+                          scales=[scale] * len(still_cams))
 
 
 def first_frame_clicks(rig, cams, pose, sigma=1.0, seed=1):
@@ -182,6 +206,9 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
     penalty = OCCLUSION_PENALTY if args.penalty is None else args.penalty
     renderer = GPUPartRenderer(rig, cams, rigid=not args.lbs, occlusion_penalty=penalty)
     learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
+    stills = None
+    if args.stills != "off":
+        stills = stills_texture(rig, renderer, args.still_cams, fx, scale=args.scale)
     frames = [int(f) for f in fx["frames"][:args.frames]]
     if args.oracle_textures:
         learner = OracleTextures(learner, rig, truth, frames, not args.lbs)
@@ -204,9 +231,10 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
-                       region=args.region)
+                       region=args.region, stills=args.stills)
     t0 = time.perf_counter()
-    res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs),
+    res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
+                      still_textures=stills),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
     wall = time.perf_counter() - t0
     fr = res.frames
@@ -262,6 +290,9 @@ def main(argv=None):
     ap.add_argument("--region", type=float, default=None,
                     help="weight 0..1 of the region term (TrackOptions.region; default the tracker's DEFAULT_REGION; "
                          "0 = off)")
+    ap.add_argument("--stills", default=None, choices=("fallback", "first", "off"),
+                    help="how the anchor uses the capture stills' texture (TrackOptions.stills; default the "
+                         "tracker's DEFAULT_STILLS; 'off' = keyframes and flat part colours only)")
     ap.add_argument("--lbs", action="store_true",
                     help="linear-blend skinning in the renderer and texture learning (default: rigid, the thesis's)")
     ap.add_argument("--oracle-textures", action="store_true",
@@ -287,16 +318,20 @@ def main(argv=None):
         args.anchor = DEFAULT_ANCHOR
     if args.anchor_keyframes is None:
         args.anchor_keyframes = DEFAULT_ANCHOR_KEYFRAMES
+    if args.stills is None:
+        from mocap_addon.tracker import DEFAULT_STILLS
+        args.stills = DEFAULT_STILLS
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
-        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, skinning {'linear blend' if args.lbs else 'rigid'}")
+        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, stills {args.stills}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]
     n = min(args.frames, len(fx["frames"]))
     args.frames = n
     truth = fx["poses"][:n]
-    cams, cal = calibrated_cameras(rig, fx["stills"], [c.name for c in fx["video"]], log=log)
+    cams, cal, args.still_cams = calibrated_cameras(rig, fx["stills"], [c.name for c in fx["video"]], log=log,
+                                                    with_stills=True)
     if args.true_cameras:  # diagnostic only: separates tracker error from calibration error
         log("DIAGNOSTIC: tracking through the TRUE video cameras (not the bar's configuration)")
         cams = list(fx["video"])

@@ -35,8 +35,9 @@ def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined",
     -------
     dict with ``dir``, ``frames`` (N,) ints, ``poses`` (N, B, 3, 3), ``angles`` {side: {name: (N,)}},
     ``stills`` (list of 6 true still Cameras), ``video`` (list of 2 true video Cameras),
-    ``pattern`` {view: printf path}.  ``need``: only the first ``need`` frames must exist (a
-    partial cache is used as it is).
+    ``pattern`` {view: printf path}, ``still_images`` {still camera name: path} (the subject in the
+    capture stance, :func:`mocap_addon.motions.still_pose`, filmed by the 6 still cameras with the
+    same lights).  ``need``: only the first ``need`` frames must exist (a partial cache is used as it is).
     """
     import bpy
 
@@ -45,7 +46,7 @@ def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined",
     from mocap_addon.blender.rig_builder import build_rig_objects
     from mocap_addon.blender.scene_io import apply_pose
     from mocap_addon.camrigs import thesis_layout, video_cameras
-    from mocap_addon.motions import make_motion
+    from mocap_addon.motions import make_motion, still_pose
     from mocap_addon.rig import load_sample_rig
 
     from mocap_addon.blender.synth import VERSION
@@ -60,7 +61,9 @@ def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined",
     video = video_cameras(stills, list(views))
     pattern = {c.name: os.path.join(out, c.name, "frame_%04d.png") for c in video}
     need = n_frames if need is None else min(need, n_frames)
+    still_images = {c.name: os.path.join(out, "stills", f"{c.name}.png") for c in stills}
     done = all(os.path.exists(p % f) for p in pattern.values() for f in range(1, need + 1))
+    done = done and all(os.path.exists(p) for p in still_images.values())
     if not done:
         os.makedirs(out, exist_ok=True)
         t0 = time.perf_counter()
@@ -80,6 +83,15 @@ def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined",
         scene.render.resolution_x, scene.render.resolution_y = size
         scene.render.resolution_percentage = 100
         cam_objs = [camera_to_blender(c, c.name, scene=scene) for c in video]
+        if not all(os.path.exists(p) for p in still_images.values()):
+            scene.frame_set(int(mo.frames[0]))
+            apply_pose(arm_obj, rig, still_pose(rig))
+            bpy.context.view_layer.update()
+            for c in stills:
+                scene.camera = camera_to_blender(c, f"still_{c.name}", scene=scene)
+                scene.render.filepath = still_images[c.name]
+                bpy.ops.render.render(write_still=True)
+            log(f"footage: {len(stills)} stills rendered")
         for i, f in enumerate(mo.frames):
             scene.frame_set(int(f))
             apply_pose(arm_obj, rig, mo.poses[i])
@@ -98,4 +110,4 @@ def footage(n_frames=120, size=(640, 480), samples=8, seed=0, motion="combined",
     np.savez(os.path.join(out, "truth.npz"), frames=mo.frames, poses=mo.poses,
              **{f"angle:{s}:{a}": v for s, d in mo.angles.items() for a, v in d.items()})
     return {"dir": out, "frames": mo.frames, "poses": mo.poses, "angles": mo.angles, "stills": stills,
-            "video": video, "pattern": pattern, "rig": rig}
+            "video": video, "pattern": pattern, "still_images": still_images, "rig": rig}

@@ -160,7 +160,10 @@ class TextureSet:
     frame : int frame the textures were learned at.
     owner : None (image ``c`` is camera ``c``'s, the usual case) or (N,) int camera of each image, for
         sets holding several images per camera (:class:`AnchorBank`); ``images``, ``uv``,
-        ``face_visible`` and ``face_area`` then have N rows.
+        ``face_visible`` and ``face_area`` then have N rows. -1 = an image of no tracking camera (a
+        capture still, :func:`still_textures`).
+    rank : None (all equal) or (N,) int priority tier of each image (lower first): a triangle takes
+        its texture from the lowest tier that saw it (:meth:`sources`).
     """
 
     images: list
@@ -170,21 +173,28 @@ class TextureSet:
     part_color: np.ndarray
     frame: int = 0
     owner: np.ndarray | None = None
+    rank: np.ndarray | None = None
 
     def sources(self, view: int) -> np.ndarray:
-        """(F,) int texture source image of each triangle when rendering camera ``view``: the view's
-        own image where it saw the triangle (with :attr:`owner`, the first of its images that did),
-        else the image that saw it largest, else -1 (fallback colour)."""
+        """(F,) int texture source image of each triangle when rendering camera ``view``: within the
+        lowest :attr:`rank` tier that saw the triangle, the view's own image (with :attr:`owner`, the
+        first of its images that did), else the image that saw it largest; -1 where no image saw it
+        (fallback colour)."""
         area = self.face_area
-        best = np.argmax(area, axis=0)
-        src = np.where(area[best, np.arange(area.shape[1])] > 0, best, -1)
-        if self.owner is None:
-            return np.where(self.face_visible[view], view, src)
-        own = np.flatnonzero(self.owner == view)
-        if len(own) == 0:
-            return src
-        vis = self.face_visible[own]
-        return np.where(vis.any(axis=0), own[np.argmax(vis, axis=0)], src)
+        N, F = area.shape
+        owner = np.arange(N) if self.owner is None else np.asarray(self.owner)
+        rank = np.zeros(N, np.int64) if self.rank is None else np.asarray(self.rank)
+        src = np.full(F, -1, np.int64)
+        for r in np.unique(rank):
+            idx = np.flatnonzero(rank == r)
+            own, other = idx[owner[idx] == view], idx
+            best = other[np.argmax(area[other], axis=0)]
+            choice = np.where(area[best, np.arange(F)] > 0, best, -1)
+            if len(own):
+                vis = self.face_visible[own]
+                choice = np.where(vis.any(axis=0), own[np.argmax(vis, axis=0)], choice)
+            src = np.where(src < 0, choice, src)
+        return src
 
 
 def learn_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15, frame=0, depth=None,
@@ -272,6 +282,67 @@ class TextureLearner:
         return True
 
 
+def _crop(img, uv, faces, keep, area, pad):
+    """Crop ``img`` to the pixels of the triangles ``keep`` (+ ``pad``).
+
+    Returns (cropped image, (V, 2) float32 uv in the crop, keep, (F,) float32 area where kept)."""
+    h, w = img.shape[:2]
+    used = uv[np.unique(faces[keep])]
+    lo = np.clip(np.floor(used.min(axis=0)) - pad, 0, [w - 1, h - 1]).astype(int)
+    hi = np.clip(np.ceil(used.max(axis=0)) + pad + 1, lo + 1, [w, h]).astype(int)
+    return (np.array(img[lo[1]:hi[1], lo[0]:hi[0]]), (uv - lo.astype(np.float32)).astype(np.float32), keep,
+            np.where(keep, area, 0.0).astype(np.float32))
+
+
+def still_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15, owners=None, interest=None,
+                   scales=None, crop_pad=4, tol=0.01) -> TextureSet:
+    """Beyond the thesis: texture from the capture stills, for the tracker's anchor.
+
+    The stills are the photos the subject model was built from: the model at its stance pose fits
+    them to sub-pixel silhouette error, and 4-6 wide-baseline views see nearly all of the body, so
+    this texture sits where it belongs on the surface and does not drift as tracking goes on.
+
+    Parameters
+    ----------
+    cameras : list[Camera] of the stills (calibrated, in the model frame); images : (h, w, 3) uint8
+        RGB stills in the same order.
+    verts : (V, 3) the subject model at the stills' pose (the subject rig's rest pose after
+        build-model); faces : (F, 3) the renderer's triangles.
+    owners : (C,) int, the tracking camera each still was taken by (its video), -1 for none.
+    interest : (F,) bool, the triangles kept (e.g. the tracked arms'); None = all.
+    scales : (C,) float <= 1, optional downscale of each still (the uv follow), so large photos cost no
+        more atlas than the video.
+
+    Returns
+    -------
+    TextureSet with :attr:`~TextureSet.owner` = ``owners``, images cropped to the kept triangles;
+    stills that see none of them are dropped.
+    """
+    import cv2
+
+    images = [np.asarray(i)[..., :3] for i in images]
+    if scales is not None:
+        cams, imgs = [], []
+        for c, im, s in zip(cameras, images, scales):
+            if s < 1.0:
+                c = c.scaled(float(s))
+                im = cv2.resize(im, tuple(c.size), interpolation=cv2.INTER_AREA)
+            cams.append(c)
+            imgs.append(im)
+        cameras, images = cams, imgs
+    faces = np.asarray(faces)
+    ts = learn_textures(cameras, images, verts, faces, vertex_parts, n_parts, frame=-1, tol=tol)
+    owners = np.full(len(cameras), -1, np.int64) if owners is None else np.asarray(owners, np.int64)
+    keep = ts.face_visible if interest is None else ts.face_visible & np.asarray(interest, bool)[None]
+    E = [(int(owners[c]), *_crop(ts.images[c], ts.uv[c], faces, keep[c], ts.face_area[c], crop_pad))
+         for c in range(len(cameras)) if keep[c].any()]
+    if not E:
+        raise MocapError("none of the stills sees the tracked parts: no still texture for the anchor", where="stills")
+    return TextureSet(images=[e[1] for e in E], uv=np.array([e[2] for e in E], np.float32),
+                      face_visible=np.array([e[3] for e in E]), face_area=np.array([e[4] for e in E], np.float32),
+                      part_color=ts.part_color, frame=-1, owner=np.array([e[0] for e in E], np.int64))
+
+
 class AnchorBank:
     """Beyond the thesis: an anchor texture that grows over the take.
 
@@ -293,11 +364,19 @@ class AnchorBank:
         it, so many keyframes fit one texture atlas).
     max_rows : int, no keyframe is added once the cropped images would stack higher than this (the
         renderer's atlas; GPUs and llvmpipe allow 16384).
+    base : TextureSet or None, beyond the thesis: texture from the capture stills
+        (:func:`still_textures`), held for good beside the keyframes.
+    base_first : bool, the stills' texture comes before the keyframes' (and a camera's keyframe
+        counts only triangles no still saw); False = after them, for the triangles no keyframe saw,
+        instead of the flat part colour.
     """
 
-    def __init__(self, faces, max_keyframes=8, min_new=0.05, interest=None, crop_pad=4, max_rows=16000):
+    def __init__(self, faces, max_keyframes=8, min_new=0.05, interest=None, crop_pad=4, max_rows=16000,
+                 base=None, base_first=False):
         self.faces = np.asarray(faces)
-        self.max_rows, self.rows = int(max_rows), 0
+        self.base, self.base_first = base, bool(base_first)
+        self.max_rows = int(max_rows)
+        self.rows = 0 if base is None else sum(im.shape[0] + 4 for im in base.images)
         if int(max_keyframes) < 1:
             raise MocapError(f"the anchor needs at least 1 keyframe, got {max_keyframes}")
         self.max_keyframes, self.min_new, self.crop_pad = int(max_keyframes), float(min_new), int(crop_pad)
@@ -319,6 +398,8 @@ class AnchorBank:
         vis = ts.face_visible
         if self.covered is None:
             new = vis.copy()
+            if self.base is not None and self.base_first:
+                new &= ~self.base.face_visible.any(axis=0)[None]
         else:
             if len(self.keyframes) >= self.max_keyframes:
                 return False
@@ -327,17 +408,8 @@ class AnchorBank:
             seen = np.maximum((vis & counts).sum(axis=1), 1)
             if not np.any((new & counts).sum(axis=1) >= self.min_new * seen):
                 return False
-        entries = []
-        for c, img in enumerate(ts.images):
-            if not new[c].any():
-                continue
-            h, w = img.shape[:2]
-            uv = ts.uv[c]
-            used = uv[np.unique(self.faces[new[c]])]
-            lo = np.clip(np.floor(used.min(axis=0)) - self.crop_pad, 0, [w - 1, h - 1]).astype(int)
-            hi = np.clip(np.ceil(used.max(axis=0)) + self.crop_pad + 1, lo + 1, [w, h]).astype(int)
-            entries.append((c, np.array(img[lo[1]:hi[1], lo[0]:hi[0]]), uv - lo.astype(np.float32), new[c],
-                            np.where(new[c], ts.face_area[c], 0.0).astype(np.float32)))
+        entries = [(c, *_crop(img, ts.uv[c], self.faces, new[c], ts.face_area[c], self.crop_pad))
+                   for c, img in enumerate(ts.images) if new[c].any()]
         rows = sum(e[1].shape[0] + 4 for e in entries)   # + the atlas's 2-pixel padding above and below
         if self.keyframes and self.rows + rows > self.max_rows:
             return False
@@ -355,9 +427,16 @@ class AnchorBank:
             if not self.keyframes:
                 raise MocapError("the anchor bank is empty: update() it with the first frame's textures")
             E = [e for k in self.keyframes for e in k[1]]
+            rank = [0] * len(E)
+            if self.base is not None:
+                b = self.base
+                E += [(int(b.owner[i]), b.images[i], b.uv[i], b.face_visible[i], b.face_area[i])
+                      for i in range(len(b.images))]
+                rank = [int(self.base_first)] * len(rank) + [int(not self.base_first)] * len(b.images)
             frame, part_color = self.keyframes[0][0], self.part_color
             self._merged = TextureSet(images=[e[1] for e in E], uv=np.array([e[2] for e in E], np.float32),
                                       face_visible=np.array([e[3] for e in E]),
                                       face_area=np.array([e[4] for e in E], np.float32), part_color=part_color,
-                                      frame=frame, owner=np.array([e[0] for e in E], np.int64))
+                                      frame=frame, owner=np.array([e[0] for e in E], np.int64),
+                                      rank=np.array(rank, np.int64) if self.base is not None else None)
         return self._merged

@@ -55,6 +55,16 @@ errors (elbow, swing, twist of both arms) from 105.6 to 91.1 deg against the fir
 (README)."""
 
 
+DEFAULT_STILLS = "off"
+STILLS_MODES = ("fallback", "first", "off")
+
+
+def check_stills_mode(mode, label="tracking.stills"):
+    """Raise a MocapError naming ``label`` unless ``mode`` is one of :data:`STILLS_MODES`."""
+    if mode not in STILLS_MODES:
+        raise MocapError(f"{label} {mode!r}: must be one of {', '.join(STILLS_MODES)}", where=label)
+
+
 def check_weight(label, value, upper=None):
     """Raise a MocapError naming ``label`` unless ``value`` is a number >= 0 (and <= ``upper``)."""
     ok = isinstance(value, (int, float)) and value >= 0 and (upper is None or value <= upper)
@@ -126,6 +136,10 @@ class TrackOptions:
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
         predicted value instead of wandering. 0 = off.
+    stills : "fallback", "first" or "off", beyond the thesis: how the anchor uses the texture of the
+        capture stills when :func:`track` is given one (``still_textures``): "fallback" for the
+        triangles no keyframe saw (instead of the flat part colour), "first" before the keyframes,
+        "off" not at all.
     torso_check_every : int, measure the torso criterion every N frames (it costs a full render).
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
         first-frame value (and ``torso_warn_min`` more intensity units).
@@ -148,6 +162,7 @@ class TrackOptions:
     anchor: float = DEFAULT_ANCHOR
     anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
     region: float = DEFAULT_REGION
+    stills: str = DEFAULT_STILLS
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -155,7 +170,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region",
+                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -169,6 +184,7 @@ class TrackOptions:
         for k, hi in (("anchor", 1.0), ("region", 1.0), ("smooth", None), ("background", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
+        check_stills_mode(d.get("stills", DEFAULT_STILLS))
         return cls(arms=arms, search=search, dofs=dofs, **d)
 
 
@@ -276,14 +292,19 @@ def _steady(crit, hist):
                if len(hist.get(p, ())) >= 3)
 
 
-def _anchor_bank(learner, opt, arms):
-    """The :class:`AnchorBank` of a take: keyframes count the tracked arms' triangles."""
+def arm_interest(faces, vertex_parts, arms):
+    """(F,) bool: the triangles of the tracked arms (upper arm, forearm, hand of each side)."""
+    arm_parts = [_part_id(f"{p}_{s}") for s in arms for p in ("upper_arm", "forearm", "hand")]
+    return np.any(np.isin(np.asarray(vertex_parts)[np.asarray(faces)], arm_parts), axis=1)
+
+
+def _anchor_bank(learner, opt, arms, stills=None):
+    """The :class:`AnchorBank` of a take: keyframes count the tracked arms' triangles; ``stills`` (a
+    :func:`~mocap_addon.texture.still_textures` set) is held as ``opt.stills`` says."""
     faces = learner.faces
-    interest = None
-    if learner.vertex_parts is not None:
-        arm_parts = [_part_id(f"{p}_{s}") for s in arms for p in ("upper_arm", "forearm", "hand")]
-        interest = np.any(np.isin(np.asarray(learner.vertex_parts)[faces], arm_parts), axis=1)
-    return AnchorBank(faces, opt.anchor_keyframes, interest=interest)
+    interest = None if learner.vertex_parts is None else arm_interest(faces, learner.vertex_parts, arms)
+    base = stills if opt.stills != "off" else None
+    return AnchorBank(faces, opt.anchor_keyframes, interest=interest, base=base, base_first=opt.stills == "first")
 
 
 def _part_id(name):
@@ -360,7 +381,8 @@ class _Objective:
 
 
 def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions | None = None,
-          n_frames: int | None = None, textures=None, rigid=True, root_offset=None) -> Iterator[Progress]:
+          n_frames: int | None = None, textures=None, rigid=True, root_offset=None,
+          still_textures=None) -> Iterator[Progress]:
     """Track the arms over a frame sequence.
 
     Parameters
@@ -376,6 +398,9 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         otherwise the renderer's textures must already be set.
     rigid : bool, skinning used for texture learning (match the renderer's).
     root_offset : (4, 4) optional world transform of the root bones (static torso placement).
+    still_textures : TextureSet or None, beyond the thesis: the capture stills' texture
+        (:func:`mocap_addon.texture.still_textures`, learned on the renderer's triangles with the
+        renderer's cameras as owners), held in the anchor as ``options.stills`` says.
 
     Yields
     ------
@@ -414,7 +439,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                                 depth=depth)
                 renderer.set_textures(textures.textures)
                 if opt.anchor > 0 and hasattr(renderer, "set_anchor"):
-                    bank = _anchor_bank(textures, opt, arms)
+                    bank = _anchor_bank(textures, opt, arms, still_textures)
                     bank.update(textures.textures)
                     renderer.set_anchor(bank.texture_set(), opt.anchor)
             if plates is not None:

@@ -85,6 +85,16 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                 "compared with the part's mean colour, which shows the arm's "
                                                 "outline even where the textures drifted (0 = off)")
 
+    stills: bpy.props.EnumProperty(name="Photo texture", default='off',  # tracker.DEFAULT_STILLS
+                                   items=(('off', "Off", "The anchor holds the video's keyframes only"),
+                                          ('first', "First", "The capture photos' texture comes first in the "
+                                                             "anchor, the video's keyframes where no photo saw "
+                                                             "the surface"),
+                                          ('fallback', "Fallback", "The photos' texture where no video keyframe "
+                                                                   "saw the surface")),
+                                   description="How the anchor texture uses the capture photos the subject "
+                                               "model was built from")
+
     _timer = None
     _gen = None
 
@@ -108,7 +118,7 @@ class MOCAP_OT_track(bpy.types.Operator):
         opt = TrackOptions(search=AnnealOptions(**{**TRACK_SEARCH_DEFAULTS, "method": self.method,
                                                    "max_evals": self.max_evals}), predict=self.predict,
                            anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
-                           region=self.region)
+                           region=self.region, stills=self.stills)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

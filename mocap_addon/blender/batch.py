@@ -110,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="experimental: weight 0..1 of the region term (each part pixel also compared with the "
                         "part's mean colour, which shows its outline even where textures drifted); default 0 = "
                         "off, see README")
+    t.add_argument("--stills", choices=("fallback", "first", "off"), default=None,
+                   help="how the anchor uses the texture of the capture photos (the subject model's stills): "
+                        "'first' before the keyframes, 'fallback' where no keyframe saw the surface, 'off' "
+                        "(default: the tracker's, see README)")
     t.add_argument("--anchor-keyframes", type=int, default=None, metavar="N",
                    help="texture sets the anchor may hold: later frames showing arm surface it never saw are "
                         "added (default: the tracker's, see README; 1 = the first frame's texture only)")

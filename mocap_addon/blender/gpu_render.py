@@ -275,7 +275,7 @@ class GPUPartRenderer:
     def _check_textures(self, textures, what="textures"):
         owner = getattr(textures, "owner", None)
         if owner is not None:
-            bad = len(owner) and (owner.min() < 0 or owner.max() >= len(self.cameras))
+            bad = len(owner) and (owner.min() < -1 or owner.max() >= len(self.cameras))  # -1: a still
             if len(owner) != len(textures.images) or bad:
                 raise MocapError(f"{what}: the images' cameras {list(owner)} do not match the renderer's "
                                  f"{len(self.cameras)} cameras")

@@ -128,6 +128,8 @@ def cmd_track(args, progress):
     if getattr(args, "anchor_keyframes", None) is not None:
         check_count("--anchor-keyframes", args.anchor_keyframes)
         over["anchor_keyframes"] = args.anchor_keyframes
+    if getattr(args, "stills", None) is not None:
+        over["stills"] = args.stills
     opt = track_io.TrackOptions(**over) if over else None
     take = load_take(args.take)
     open_scene(args.scene)

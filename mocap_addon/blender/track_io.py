@@ -53,6 +53,9 @@ class TrackInputs:
     sides: tuple
     options: TrackOptions
     warnings: list = field(default_factory=list)
+    stills: list = field(default_factory=list)
+    """(Camera, photo path) of each calibrated still the anchor may use (``TrackOptions.stills``):
+    empty when the option is off or the subject was not built from these photos."""
 
 
 # ------------------------------------------------------------------ frames
@@ -213,11 +216,65 @@ def prepare(take, scene=None, options: TrackOptions | None = None, fps=None) -> 
             if n and last >= n:
                 raise MocapError(f"view {v.name}: video has {n} frames; frame {frames[-1]} needs index {last}")
             src.close()
+    stills, warn = still_views(scene, arm_obj) if opt.stills != "off" else ([], None)
     if take.initial_pose == "prepose" and not any(v.landmarks for v in take.views):
         raise MocapError("take: no view has first-frame \"landmarks\" for pre-positioning; mark shoulders, "
                          "elbows and wrists on frame_start, or set \"initial_pose\": \"scene\"")
     return TrackInputs(take=take, frames=frames, fps=fps, cameras=cams, arm_obj=arm_obj, mesh_obj=mesh_obj,
-                       rig=rig, sides=sides, options=opt)
+                       rig=rig, sides=sides, options=opt, stills=stills, warnings=[warn] if warn else [])
+
+
+def still_views(scene, arm_obj):
+    """The calibrated stills whose photos the subject model was built from: (list of (Camera, path),
+    warning or None).
+
+    Only a model made by build-model / refine (``mocap_generated``) has its rest pose in the photos'
+    stance; for any other rig the stills are not used (the warning says so)."""
+    if arm_obj.get("mocap_generated") not in ("intermediate", "subject"):
+        return [], (f"rig {arm_obj.name!r} was not built from the capture photos (build-model): the anchor does "
+                    "not use the stills' texture")
+    st = getattr(scene, "mocap", None)
+    out = []
+    for v in (st.views if st is not None else ()):
+        path = bpy.path.abspath(v.image_path) if v.image_path else ""
+        if v.camera is None or not v.calibrated or not path or not os.path.isfile(path):
+            continue
+        out.append((cam_io.camera_from_blender(v.camera, scene=scene).copy(name=v.name), path))
+    return out, (None if out else "no calibrated view has its photo on disk: the anchor does not use the "
+                 "stills' texture")
+
+
+def load_still_textures(inputs: TrackInputs, renderer):
+    """The stills' texture for the anchor (:func:`mocap_addon.texture.still_textures`) on the renderer's
+    triangles, the subject at its rest pose (the photos' stance), or None (no stills, or none sees
+    the arms: a warning is added)."""
+    from ..texture import still_textures
+    from ..tracker import arm_interest
+    if not inputs.stills:
+        return None
+    rig, names = inputs.rig, [c.name for c in inputs.cameras]
+    cams, imgs = [], []
+    for cam, path in inputs.stills:
+        img = cv2.imread(path, cv2.IMREAD_COLOR)
+        if img is None or img.shape[:2] != (cam.size[1], cam.size[0]):
+            inputs.warnings.append(f"view {cam.name}: photo {path} is unreadable or not the camera's "
+                                   f"{cam.size[0]}x{cam.size[1]}; not used for the anchor")
+            continue
+        cams.append(cam)
+        imgs.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+    if not cams:
+        return None
+    # photos far larger than the video cost atlas without adding detail the video can show
+    f_video = max(c.K[0, 0] for c in inputs.cameras)
+    scales = [min(1.0, 1.5 * f_video / c.K[0, 0]) for c in cams]
+    faces = getattr(renderer, "faces", rig.faces)
+    try:
+        return still_textures(cams, imgs, rig.verts, faces, rig.vertex_parts(),
+                              owners=[names.index(c.name) if c.name in names else -1 for c in cams],
+                              interest=arm_interest(faces, rig.vertex_parts(), inputs.sides), scales=scales)
+    except MocapError as e:
+        inputs.warnings.append(str(e))
+        return None
 
 
 # ------------------------------------------------------------------ run
@@ -283,8 +340,9 @@ def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=1, keyer=Non
     learner = TextureLearner(inputs.cameras, faces, rig.vertex_parts(), every=texture_every)
     keyer = keyer or (lambda frs: write_results(inputs.arm_obj, rig, frs, inputs.sides))
     pending = []
+    stills = load_still_textures(inputs, renderer) if inputs.options.anchor > 0 else None
     gen = track(renderer, rig, iter_frames(sources, names, inputs.frames), pose0, inputs.options,
-                n_frames=len(inputs.frames), textures=learner, rigid=True)
+                n_frames=len(inputs.frames), textures=learner, rigid=True, still_textures=stills)
     result = None
     try:
         while True:
@@ -350,7 +408,8 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
         "method": inputs.options.search.method, "max_evals_per_part": inputs.options.search.max_evals,
         "background_weight": inputs.options.background, "anchor_weight": inputs.options.anchor,
         "anchor_keyframes": inputs.options.anchor_keyframes, "anchor_frames": list(result.anchor_frames),
-        "region_weight": inputs.options.region,
+        "region_weight": inputs.options.region, "stills": inputs.options.stills,
+        "still_views": [c.name for c, _ in inputs.stills],
         "smooth": inputs.options.smooth, "twist_in_forearm": inputs.options.twist_in_forearm,
         "arms": list(inputs.sides), "views": [c.name for c in inputs.cameras],
         "frame_start": inputs.frames[0], "frame_end": inputs.frames[-1], "frames_tracked": len(result.frames),

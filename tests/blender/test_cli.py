@@ -190,13 +190,17 @@ def test_tracked_blend_holds_the_architecture_contents(tracked, job, res):
 def test_track_with_the_background_term_and_anchor_weight(built, job, res):
     out, _ = built
     r = C.run_cli(["track", "--scene", out / "subject.blend", "--take", job / "take.json", "--frames", "1:3",
-                   "--background", "40", "--anchor", "0.5", "--anchor-keyframes", "4", "--region", "0.2", "--out", out / "tracked_bg.blend", "--report",
+                   "--background", "40", "--anchor", "0.5", "--anchor-keyframes", "4", "--region", "0.2", "--stills", "first", "--out", out / "tracked_bg.blend", "--report",
                    out / "report_bg.json"], res)
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.load(open(out / "report_bg.json"))
     assert rep["tracking"]["background_weight"] == 40.0 and rep["tracking"]["frames_tracked"] == 3
     assert rep["tracking"]["anchor_weight"] == 0.5 and rep["tracking"]["anchor_keyframes"] == 4
     assert rep["tracking"]["region_weight"] == 0.2
+    # the capture photos' texture in the anchor: every calibrated still of the built subject
+    with open(job / "capture.json") as f:
+        views = sorted(v["name"] for v in json.load(f)["views"])
+    assert rep["tracking"]["stills"] == "first" and sorted(rep["tracking"]["still_views"]) == views
     assert rep["tracking"]["anchor_frames"][:1] == [1]   # the first frame's texture is always the first keyframe
 
 

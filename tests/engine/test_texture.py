@@ -8,7 +8,8 @@ from mocap_addon.criterion import LOW_CONFIDENCE_V, batched_skinning, combine, s
 from mocap_addon.errors import MocapError
 from mocap_addon.mesh_lod import cluster_faces
 from mocap_addon.skeleton import axis_angle, identity_pose, skinning_matrices
-from mocap_addon.texture import AnchorBank, TextureLearner, learn_textures, rasterize, vertex_visibility
+from mocap_addon.texture import (AnchorBank, TextureLearner, learn_textures, rasterize, still_textures,
+                                 vertex_visibility)
 
 
 def _cam(center=(0.0, -3.0, 0.0), target=(0.0, 0.0, 0.0), size=(64, 48), f=60.0, name="c"):
@@ -135,6 +136,40 @@ def test_anchor_bank_anchors_new_surface_once_and_crops():
     assert [capped.update(t) for t in sets[:2]] == [True, False]
     with pytest.raises(MocapError, match="keyframe"):
         AnchorBank(faces, max_keyframes=0)
+
+
+def test_still_textures_fill_the_anchor_where_no_keyframe_saw():
+    """The stills' texture (two still cameras: one is tracking camera 0's, one of no tracking camera)
+    fills the triangles the keyframes never saw ("fallback"), or comes first ("first"); the images
+    are cropped and downscaled with their texture coordinates."""
+    verts, faces = _two_squares()
+    front = _cam(name="front")
+    away = verts.copy()
+    away[4:] += [10.0, 0.0, 0.0]                      # the tracking frame sees the near square only
+    kf = learn_textures([front], [np.full((48, 64, 3), 10, np.uint8)], away, faces, frame=0)
+    stills = [_cam(name="front", size=(128, 96), f=120.0), _cam(center=(-1.5, -3.0, 0.0), name="side")]
+    imgs = [np.full((96, 128, 3), 200, np.uint8), np.full((48, 64, 3), 100, np.uint8)]
+    st = still_textures(stills, imgs, verts, faces, owners=[0, -1], scales=[0.5, 1.0])
+    assert st.owner.tolist() == [0, -1] and st.frame == -1
+    assert st.images[0].shape[0] < 48 and st.images[0].shape[1] < 64 and np.all(st.images[0] == 200)
+    # the downscaled still's uv are the half-size camera's projection, shifted by the crop
+    shift = stills[0].scaled(0.5).project(verts) - st.uv[0]
+    assert np.allclose(shift, np.rint(shift[0]), atol=1e-4)
+    bank = AnchorBank(faces, base=st)
+    assert bank.update(kf)
+    ts = bank.texture_set()
+    assert ts.owner.tolist() == [0, 0, -1] and ts.rank.tolist() == [0, 1, 1]
+    assert ts.sources(0).tolist() == [0, 0, 1, 1]     # keyframe first, its own camera's still for the rest
+    without = AnchorBank(faces)
+    without.update(kf)
+    assert without.texture_set().sources(0).tolist() == [0, 0, -1, -1]   # flat part colour
+    assert ts.sources(1).tolist() == [0, 0, 1, 1]     # (a view of no still: the largest source per tier)
+    first = AnchorBank(faces, base=st, base_first=True)
+    assert first.update(kf)                           # the stills saw all: the keyframe holds no image
+    ts = first.texture_set()
+    assert ts.owner.tolist() == [0, -1] and ts.sources(0).tolist() == [0, 0, 0, 0]
+    with pytest.raises(MocapError, match="stills"):
+        still_textures(stills, imgs, verts, faces, interest=np.zeros(len(faces), bool))
 
 
 def test_criterion_pooling_penalty_and_confidence():
