@@ -231,7 +231,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
-                       region=args.region, stills=args.stills)
+                       region=args.region, stills=args.stills, anchor_detail=args.anchor_detail)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
                       still_textures=stills),
@@ -265,8 +265,9 @@ def main(argv=None):
     ap.add_argument("--score-children", action="store_true",
                     help="the upper-arm search also scores the forearm and hand (they show its twist)")
     ap.add_argument("--scan", action="store_true", help="coarse start grid before each forearm search (TrackOptions.scan)")
-    ap.add_argument("--twist-in-forearm", action="store_true",
-                    help="the forearm search re-searches the shoulder twist too (TrackOptions.twist_in_forearm)")
+    ap.add_argument("--twist-in-forearm", action=argparse.BooleanOptionalAction, default=None,
+                    help="the forearm search re-searches the shoulder twist too (TrackOptions.twist_in_forearm; "
+                         "default the tracker's DEFAULT_TWIST_IN_FOREARM)")
     ap.add_argument("--step-scale", type=float, default=1.0, help="multiplies the initial simplex steps")
     ap.add_argument("--polish", type=int, default=0, help="joint 5-DOF polish evaluations per arm and frame")
     ap.add_argument("--sa", default="t_scale=0.15,n_temps=2,iters_per_temp=8",
@@ -278,8 +279,8 @@ def main(argv=None):
     ap.add_argument("--no-predict", action="store_true")
     ap.add_argument("--background", type=float, default=0.0,
                     help="background term weight (TrackOptions.background; 0 = off, the thesis's criterion)")
-    ap.add_argument("--smooth", type=float, default=0.0,
-                    help="temporal prior weight (TrackOptions.smooth; 0 = off)")
+    ap.add_argument("--smooth", type=float, default=None,
+                    help="temporal prior weight (TrackOptions.smooth; default the tracker's DEFAULT_SMOOTH; 0 = off)")
     ap.add_argument("--anchor", type=float, default=None,
                     help="weight 0..1 of the anchor texture (first frame + keyframes) in the criterion "
                          "(TrackOptions.anchor; default "
@@ -293,6 +294,9 @@ def main(argv=None):
     ap.add_argument("--stills", default=None, choices=("fallback", "first", "off"),
                     help="how the anchor uses the capture stills' texture (TrackOptions.stills; default the "
                          "tracker's DEFAULT_STILLS; 'off' = keyframes and flat part colours only)")
+    ap.add_argument("--anchor-detail", type=float, default=None,
+                    help="weight 0..1 of the anchor's detail (high-pass) term (TrackOptions.anchor_detail; default "
+                         "the tracker's DEFAULT_ANCHOR_DETAIL; 0 = off)")
     ap.add_argument("--lbs", action="store_true",
                     help="linear-blend skinning in the renderer and texture learning (default: rigid, the thesis's)")
     ap.add_argument("--oracle-textures", action="store_true",
@@ -318,12 +322,20 @@ def main(argv=None):
         args.anchor = DEFAULT_ANCHOR
     if args.anchor_keyframes is None:
         args.anchor_keyframes = DEFAULT_ANCHOR_KEYFRAMES
+    from mocap_addon.tracker import DEFAULT_SMOOTH, DEFAULT_TWIST_IN_FOREARM
+    if args.smooth is None:
+        args.smooth = DEFAULT_SMOOTH
+    if args.twist_in_forearm is None:
+        args.twist_in_forearm = DEFAULT_TWIST_IN_FOREARM
+    if args.anchor_detail is None:
+        from mocap_addon.tracker import DEFAULT_ANCHOR_DETAIL
+        args.anchor_detail = DEFAULT_ANCHOR_DETAIL
     if args.stills is None:
         from mocap_addon.tracker import DEFAULT_STILLS
         args.stills = DEFAULT_STILLS
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
-        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, stills {args.stills}, skinning {'linear blend' if args.lbs else 'rigid'}")
+        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, stills {args.stills}, anchor detail {args.anchor_detail}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]

@@ -14,7 +14,7 @@ centres) used for the visibility test and by the CPU reference renderer.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -164,6 +164,8 @@ class TextureSet:
         capture still, :func:`still_textures`).
     rank : None (all equal) or (N,) int priority tier of each image (lower first): a triangle takes
         its texture from the lowest tier that saw it (:meth:`sources`).
+    px_per_m : None or (N,) float, pixels per metre at the subject in each image (NaN = unknown: the
+        renderer takes it from the image's camera); set for images of no tracking camera (stills).
     """
 
     images: list
@@ -174,6 +176,7 @@ class TextureSet:
     frame: int = 0
     owner: np.ndarray | None = None
     rank: np.ndarray | None = None
+    px_per_m: np.ndarray | None = None
 
     def sources(self, view: int) -> np.ndarray:
         """(F,) int texture source image of each triangle when rendering camera ``view``: within the
@@ -334,13 +337,31 @@ def still_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15,
     ts = learn_textures(cameras, images, verts, faces, vertex_parts, n_parts, frame=-1, tol=tol)
     owners = np.full(len(cameras), -1, np.int64) if owners is None else np.asarray(owners, np.int64)
     keep = ts.face_visible if interest is None else ts.face_visible & np.asarray(interest, bool)[None]
-    E = [(int(owners[c]), *_crop(ts.images[c], ts.uv[c], faces, keep[c], ts.face_area[c], crop_pad))
-         for c in range(len(cameras)) if keep[c].any()]
-    if not E:
+    used = [c for c in range(len(cameras)) if keep[c].any()]
+    if not used:
         raise MocapError("none of the stills sees the tracked parts: no still texture for the anchor", where="stills")
+    E = [(int(owners[c]), *_crop(ts.images[c], ts.uv[c], faces, keep[c], ts.face_area[c], crop_pad)) for c in used]
+    centre = np.asarray(verts, float).mean(axis=0)
+    scale = [cameras[c].focal / max(float(cameras[c].R[2] @ centre + cameras[c].t[2]), 1e-3) for c in used]
     return TextureSet(images=[e[1] for e in E], uv=np.array([e[2] for e in E], np.float32),
                       face_visible=np.array([e[3] for e in E]), face_area=np.array([e[4] for e in E], np.float32),
-                      part_color=ts.part_color, frame=-1, owner=np.array([e[0] for e in E], np.int64))
+                      part_color=ts.part_color, frame=-1, owner=np.array([e[0] for e in E], np.int64),
+                      px_per_m=np.array(scale, np.float64))
+
+
+def match_colours(stills: TextureSet, ref: TextureSet, max_gain=2.0) -> TextureSet:
+    """The stills' texture with its colours scaled to a reference set's (the first video frame's).
+
+    One gain per RGB channel, least squares through the origin between the two sets' body-part mean
+    colours (:attr:`TextureSet.part_color`), clipped to ``1/max_gain .. max_gain``: photos and video
+    taken with other exposure or white balance then compare in the same units.
+
+    Returns a new TextureSet (images scaled and rounded to uint8, part colours scaled)."""
+    a = np.asarray(stills.part_color, np.float64)
+    b = np.asarray(ref.part_color, np.float64)
+    gain = np.clip((a * b).sum(axis=0) / np.maximum((a * a).sum(axis=0), 1e-9), 1.0 / max_gain, max_gain)
+    images = [np.clip(np.rint(np.asarray(im, np.float64) * gain), 0, 255).astype(np.uint8) for im in stills.images]
+    return replace(stills, images=images, part_color=(a * gain).astype(np.float32))
 
 
 class AnchorBank:
@@ -428,15 +449,18 @@ class AnchorBank:
                 raise MocapError("the anchor bank is empty: update() it with the first frame's textures")
             E = [e for k in self.keyframes for e in k[1]]
             rank = [0] * len(E)
+            scale = [np.nan] * len(E)
             if self.base is not None:
                 b = self.base
                 E += [(int(b.owner[i]), b.images[i], b.uv[i], b.face_visible[i], b.face_area[i])
                       for i in range(len(b.images))]
                 rank = [int(self.base_first)] * len(rank) + [int(not self.base_first)] * len(b.images)
+                scale += list(b.px_per_m) if b.px_per_m is not None else [np.nan] * len(b.images)
             frame, part_color = self.keyframes[0][0], self.part_color
             self._merged = TextureSet(images=[e[1] for e in E], uv=np.array([e[2] for e in E], np.float32),
                                       face_visible=np.array([e[3] for e in E]),
                                       face_area=np.array([e[4] for e in E], np.float32), part_color=part_color,
                                       frame=frame, owner=np.array([e[0] for e in E], np.int64),
-                                      rank=np.array(rank, np.int64) if self.base is not None else None)
+                                      rank=np.array(rank, np.int64) if self.base is not None else None,
+                                      px_per_m=np.array(scale) if self.base is not None else None)
         return self._merged

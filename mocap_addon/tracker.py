@@ -28,7 +28,7 @@ from .errors import MocapError
 from .joints import STAGES, ArmDofs, JointConfig
 from .rig import PARTS
 from .skeleton import skin
-from .texture import AnchorBank
+from .texture import AnchorBank, match_colours
 
 
 TRACK_SEARCH_DEFAULTS = {"method": "sa", "max_evals": 60, "t_scale": 0.15, "n_temps": 2, "iters_per_temp": 8}
@@ -36,10 +36,23 @@ TRACK_SEARCH_DEFAULTS = {"method": "sa", "max_evals": 60, "t_scale": 0.15, "n_te
 start is already close), most of the budget left to the T = 0 polish (bench/tracker.py)."""
 
 
-DEFAULT_ANCHOR = 0.3
-"""Default weight of the anchor texture in the criterion (``TrackOptions.anchor``): on
-bench/tracker.py (4 annealing seeds, the first frame's texture as anchor) 0.3 cut the left arm's mean elbow error from 24.6 to 6.1 deg and
-the right arm's from 10.3 to 7.6 deg; 0.2, 0.4 and 0.5 gave a higher sum of the two (README)."""
+DEFAULT_ANCHOR = 0.6
+"""Default weight of the anchor texture in the criterion (``TrackOptions.anchor``). With the video's
+keyframes alone 0.3 was best (bench/tracker.py, 4 seeds: higher weights trusted keyframes learned at
+drifted poses); with the capture stills' texture first in the anchor and the detail term
+(:data:`DEFAULT_STILLS`, :data:`DEFAULT_ANCHOR_DETAIL`) the anchor is drift-free and 0.6 is the
+default (README)."""
+
+DEFAULT_STILLS = "first"
+"""Default use of the capture stills' texture in the anchor (``TrackOptions.stills``): first, before
+the video's keyframes (bench/tracker.py, README)."""
+
+DEFAULT_ANCHOR_DETAIL = 0.5
+"""Default weight of the anchor's detail term (``TrackOptions.anchor_detail``; README)."""
+
+DEFAULT_TWIST_IN_FOREARM = True
+DEFAULT_SMOOTH = 1.0
+"""Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: README)."""
 
 
 DEFAULT_REGION = 0.0
@@ -55,7 +68,6 @@ errors (elbow, swing, twist of both arms) from 105.6 to 91.1 deg against the fir
 (README)."""
 
 
-DEFAULT_STILLS = "off"
 STILLS_MODES = ("fallback", "first", "off")
 
 
@@ -94,8 +106,8 @@ class TrackOptions:
     hand_in_forearm : bool, the forearm search scores the hand too (it shows the forearm twist).
     twist_in_forearm : bool, beyond the thesis: the forearm search also re-searches the shoulder twist
         (axial rotation of the upper arm), which is nearly invisible on the upper arm itself (a
-        cylinder) but turns the plane the forearm bends in; the upper arm rides along. Off by
-        default: on bench/tracker.py it helped one arm and hurt the other.
+        cylinder) but turns the plane the forearm bends in; the upper arm rides along. Default
+        :data:`DEFAULT_TWIST_IN_FOREARM` (with the temporal prior ``smooth``).
     scan : bool, beyond the thesis (off by default: no measured gain yet on bench/tracker.py): before
         each forearm search, one batched renderer pass scores a coarse grid around the start
         (:data:`SCAN_GRID_DEG`: elbow +-15 deg x forearm twist +-40 deg) and the search starts from its
@@ -135,11 +147,17 @@ class TrackOptions:
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
-        predicted value instead of wandering. 0 = off.
+        predicted value instead of wandering. 0 = off; default :data:`DEFAULT_SMOOTH`.
+    anchor_detail : float in 0..1, beyond the thesis: weight of the anchor's *detail* term: the error
+        against the anchor becomes ``(1 - d) |synt_anchor - real| + d G |hp(synt_anchor) - hp(real)|``
+        with hp the grey image's high-pass (``gpu_render.highpass``), so the shading of the anchor's
+        images (the stills' stance, an earlier keyframe) weighs less than the pattern's place on the
+        surface. 0 = off; default :data:`DEFAULT_ANCHOR_DETAIL`. Used when the renderer's
+        ``set_anchor`` takes ``detail`` (the GPU renderer).
     stills : "fallback", "first" or "off", beyond the thesis: how the anchor uses the texture of the
         capture stills when :func:`track` is given one (``still_textures``): "fallback" for the
         triangles no keyframe saw (instead of the flat part colour), "first" before the keyframes,
-        "off" not at all.
+        "off" not at all. Default :data:`DEFAULT_STILLS`.
     torso_check_every : int, measure the torso criterion every N frames (it costs a full render).
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
         first-frame value (and ``torso_warn_min`` more intensity units).
@@ -151,18 +169,19 @@ class TrackOptions:
     predict: bool = True
     score_children: bool = False
     hand_in_forearm: bool = True
-    twist_in_forearm: bool = False
+    twist_in_forearm: bool = DEFAULT_TWIST_IN_FOREARM
     scan: bool = False
     step_scale: float = 1.0
     torso_check: bool = True
     torso_check_every: int = 5
     polish_evals: int = 0
     background: float = 0.0
-    smooth: float = 0.0
+    smooth: float = DEFAULT_SMOOTH
     anchor: float = DEFAULT_ANCHOR
     anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
     region: float = DEFAULT_REGION
     stills: str = DEFAULT_STILLS
+    anchor_detail: float = DEFAULT_ANCHOR_DETAIL
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
 
@@ -170,7 +189,7 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
+                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills", "anchor_detail",
                  "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -181,7 +200,8 @@ class TrackOptions:
                 raise MocapError(f"tracking.arms: {a!r} is not 'l' or 'r'")
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
-        for k, hi in (("anchor", 1.0), ("region", 1.0), ("smooth", None), ("background", None)):
+        for k, hi in (("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0), ("smooth", None),
+                      ("background", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_stills_mode(d.get("stills", DEFAULT_STILLS))
@@ -254,6 +274,10 @@ ANCHOR_GATE_FRAMES = 20
 ANCHOR_GATE times its median over the last ANCHOR_GATE_FRAMES frames (a lost arm is not anchored)."""
 
 
+COLOUR_MATCH = True
+"""Scale the stills' colours to the first frame's (:func:`mocap_addon.texture.match_colours`) before
+they join the anchor: photos and video rarely share exposure and white balance."""
+
 SCAN_MARGIN = 0.95
 """A grid point replaces the start only when its criterion is below this fraction of the start's."""
 
@@ -305,6 +329,14 @@ def _anchor_bank(learner, opt, arms, stills=None):
     interest = None if learner.vertex_parts is None else arm_interest(faces, learner.vertex_parts, arms)
     base = stills if opt.stills != "off" else None
     return AnchorBank(faces, opt.anchor_keyframes, interest=interest, base=base, base_first=opt.stills == "first")
+
+
+def _set_anchor(renderer, bank, opt):
+    """Install the anchor bank's textures (with the detail term's weight when there is one)."""
+    if opt.anchor_detail > 0:
+        renderer.set_anchor(bank.texture_set(), opt.anchor, detail=opt.anchor_detail)
+    else:
+        renderer.set_anchor(bank.texture_set(), opt.anchor)
 
 
 def _part_id(name):
@@ -439,9 +471,12 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                                 depth=depth)
                 renderer.set_textures(textures.textures)
                 if opt.anchor > 0 and hasattr(renderer, "set_anchor"):
-                    bank = _anchor_bank(textures, opt, arms, still_textures)
+                    st = still_textures
+                    if st is not None and opt.stills != "off" and COLOUR_MATCH:
+                        st = match_colours(st, textures.textures)
+                    bank = _anchor_bank(textures, opt, arms, st)
                     bank.update(textures.textures)
-                    renderer.set_anchor(bank.texture_set(), opt.anchor)
+                    _set_anchor(renderer, bank, opt)
             if plates is not None:
                 plates.update(images, depth)
                 renderer.set_background(plates.plates, opt.background)
@@ -522,7 +557,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             renderer.set_textures(textures.textures)
             # a keyframe is anchored for good: only from a frame whose fit looks as good as usual
             if bank is not None and _steady(crit, hist) and bank.update(textures.textures):
-                renderer.set_anchor(bank.texture_set(), opt.anchor)
+                _set_anchor(renderer, bank, opt)
         for p, c in crit.items():
             hist.setdefault(p, []).append(c)
         if plates is not None and index > 0:

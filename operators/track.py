@@ -69,7 +69,7 @@ class MOCAP_OT_track(bpy.types.Operator):
     max_evals: bpy.props.IntProperty(name="Evaluations per part", default=60, min=10, max=5000,
                                      description="Criterion evaluations per body part and frame")
     predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)
-    anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.3, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR
+    anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.6, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR
                                     description="Weight of the anchor texture (the first frame's, plus "
                                                 "keyframes) in the image criterion, "
                                                 "against drift of the textures re-learned every frame "
@@ -85,7 +85,11 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                 "compared with the part's mean colour, which shows the arm's "
                                                 "outline even where the textures drifted (0 = off)")
 
-    stills: bpy.props.EnumProperty(name="Photo texture", default='off',  # tracker.DEFAULT_STILLS
+    anchor_detail: bpy.props.FloatProperty(name="Anchor detail", default=0.5, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR_DETAIL
+                                           description="Weight of the detail term in the error against the "
+                                                       "anchor: high-pass grey images, which a change of "
+                                                       "shading leaves alone (0 = colour only)")
+    stills: bpy.props.EnumProperty(name="Photo texture", default='first',  # tracker.DEFAULT_STILLS
                                    items=(('off', "Off", "The anchor holds the video's keyframes only"),
                                           ('first', "First", "The capture photos' texture comes first in the "
                                                              "anchor, the video's keyframes where no photo saw "
@@ -118,7 +122,7 @@ class MOCAP_OT_track(bpy.types.Operator):
         opt = TrackOptions(search=AnnealOptions(**{**TRACK_SEARCH_DEFAULTS, "method": self.method,
                                                    "max_evals": self.max_evals}), predict=self.predict,
                            anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
-                           region=self.region, stills=self.stills)
+                           region=self.region, stills=self.stills, anchor_detail=self.anchor_detail)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

@@ -110,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="experimental: weight 0..1 of the region term (each part pixel also compared with the "
                         "part's mean colour, which shows its outline even where textures drifted); default 0 = "
                         "off, see README")
+    t.add_argument("--anchor-detail", type=float, default=None, metavar="D",
+                   help="weight 0..1 of the anchor's detail term (high-pass grey images, which shading "
+                        "changes leave alone) in the error against the anchor (default: the tracker's, see README)")
     t.add_argument("--stills", choices=("fallback", "first", "off"), default=None,
                    help="how the anchor uses the texture of the capture photos (the subject model's stills): "
                         "'first' before the keyframes, 'fallback' where no keyframe saw the surface, 'off' "

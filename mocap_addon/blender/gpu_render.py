@@ -47,18 +47,36 @@ BACKGROUND_MATCH = (6.0, 20.0)
 _BG_OFF = (0.0, 0.0, 1.0)  # the shader's bgparams.xyz with the background term off
 
 
-def _stack_images(images):
+DETAIL_SIGMA_M = 0.0135
+"""Gaussian sigma of the anchor's detail term, in metres on the subject (1.35 cm: about 3 pixels on
+bench/tracker.py's 640x480 views): the high-pass keeps structure finer than this (the clothing's
+pattern, the hand) and drops smooth shading. Each image's sigma in pixels is this times its pixels
+per metre at the subject, so the term means the same at any resolution or lens."""
+
+
+def highpass(img, sigma):
+    """(h, w) float32: the mean-RGB grey of ``img`` (uint8) minus its Gaussian blur, 0..1 units."""
+    import cv2
+    g = np.asarray(img, np.float32)[..., :3].mean(axis=2) / 255.0
+    return g - cv2.GaussianBlur(g, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+
+
+def _stack_images(images, hp=None):
     """Texture atlas of a texture set's images: (H, W, 4) float32 (GL order, row 0 = bottom) and the
-    first atlas row of each camera's image (camera c at rows ``[row0_c, row0_c + h + 2 PAD)``)."""
+    first atlas row of each camera's image (camera c at rows ``[row0_c, row0_c + h + 2 PAD)``).
+    ``hp``: None, or per image the sigma (pixels) of the :func:`highpass` the alpha channel then holds
+    (else 1)."""
     imgs = [np.pad(np.asarray(i)[::-1, :, :3], ((PAD, PAD), (PAD, PAD), (0, 0)), mode="edge") for i in images]
     W = max(i.shape[1] for i in imgs)
     H = sum(i.shape[0] for i in imgs)
     atlas = np.zeros((H, W, 4), np.float32)
     atlas[..., 3] = 1.0
     row0, r = [], 0
-    for i in imgs:
+    for j, i in enumerate(imgs):
         row0.append(r)
         atlas[r:r + i.shape[0], :i.shape[1], :3] = i / 255.0
+        if hp is not None:
+            atlas[r:r + i.shape[0], :i.shape[1], 3] = highpass(i, hp[j])
         r += i.shape[0]
     return atlas, row0
 
@@ -201,11 +219,13 @@ class GPUPartRenderer:
         self._targets = {}
         self.textures = None
         self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
+        self.anchor_detail = 0.0
         self.region_weight = 0.0
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
         self._frame = None
+        self._frame_hp = None
         self._background, self._bg_params = None, _BG_OFF
         self._no_bg = float_texture(np.zeros((1, 1, 4), np.float32))
         self._part = None
@@ -295,24 +315,48 @@ class GPUPartRenderer:
         self.textures = textures
         self._rebuild_vbos()
 
-    def set_anchor(self, textures, weight) -> None:
+    def set_anchor(self, textures, weight, detail=0.0) -> None:
         """Beyond the thesis: a second, fixed texture set (e.g. the first frame's) that the criterion
         also compares with, against the drift of textures re-learned at the tracked pose.
 
-        The per-pixel error becomes ``(1 - weight) |synt - real| + weight |synt_anchor - real|``.
-        ``textures`` None or ``weight`` 0 switches it off; 0 <= weight <= 1. Its images are uploaded
-        once, to their own texture (bilinear), so refreshing the other set every frame costs no more."""
+        The per-pixel error becomes ``(1 - weight) |synt - real| + weight e_anchor`` with
+        ``e_anchor = (1 - detail) |synt_anchor - real| + detail G |hp(synt_anchor) - hp(real)|``:
+        ``detail`` (0..1) mixes in the difference of the high-pass grey images (:func:`highpass`,
+        ``G`` = ``gpu_shaders.DETAIL_GAIN`` x 255), which a smooth change of shading between the
+        anchor's images and the frame leaves alone. ``textures`` None or ``weight`` 0 switches the
+        anchor off; 0 <= weight <= 1. Its images are uploaded once, to their own texture (bilinear), so
+        refreshing the other set every frame costs no more."""
         if not 0.0 <= float(weight) <= 1.0:
             raise MocapError(f"anchor weight must be between 0 and 1, got {weight}")
+        if not 0.0 <= float(detail) <= 1.0:
+            raise MocapError(f"anchor detail weight must be between 0 and 1, got {detail}")
         if textures is None or float(weight) == 0.0:
             self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
+            self.anchor_detail = 0.0
         else:
             self._check_textures(textures, "anchor textures")
-            atlas, self._atlas_row0[1] = _stack_images(textures.images)
+            atlas, self._atlas_row0[1] = _stack_images(textures.images, self._detail_sigmas(textures)
+                                                       if detail else None)
             self._anchor_atlas = float_texture(atlas)
-            self.anchor, self.anchor_weight = textures, float(weight)
+            self.anchor, self.anchor_weight, self.anchor_detail = textures, float(weight), float(detail)
         if self.textures is not None:
             self._rebuild_vbos()
+
+    def _px_per_m(self, cam):
+        """Pixels per metre at the subject in ``cam``: focal over the rest mesh centre's depth."""
+        z = float(cam.R[2] @ self.rig.verts.mean(axis=0) + cam.t[2])
+        return cam.focal / max(z, 1e-3)
+
+    def _detail_sigmas(self, textures):
+        """Per anchor image, the detail term's high-pass sigma in pixels: from the set's
+        ``px_per_m`` where it has one (the stills), else from the image's camera."""
+        n = len(textures.images)
+        owner = np.arange(n) if textures.owner is None else np.asarray(textures.owner)
+        own = [self._px_per_m(self.cameras[o]) if o >= 0 else np.nan for o in owner]
+        given = getattr(textures, "px_per_m", None)
+        scale = np.where(np.isfinite(given), given, own) if given is not None else np.array(own)
+        fallback = np.mean([self._px_per_m(c) for c in self.cameras])
+        return DETAIL_SIGMA_M * np.where(np.isfinite(scale), scale, fallback)
 
     def set_region(self, weight) -> None:
         """Beyond the thesis: weight 0..1 of the *region* term. Each part pixel's error (after the anchor's
@@ -364,6 +408,7 @@ class GPUPartRenderer:
                                  f"expects {cam.size[0]}x{cam.size[1]}")
             frame.append(img[..., :3])
         self._frame = frame
+        self._frame_hp = None   # the detail term's high-pass, made when a part search needs it
 
     def set_background(self, plates, weight, match=BACKGROUND_MATCH) -> None:
         """Background plates for the criterion's background term (``background.BackgroundPlates``).
@@ -567,7 +612,12 @@ class GPUPartRenderer:
             t = self._render_static(S0, stat_faces, ("static", id(self)), v, r)
             x0, y0, x1, y1 = r
             real = self._frame[v][y0:y1, x0:x1][::-1].astype(np.float32) / 255.0
-            real4 = np.concatenate([real, np.ones(real.shape[:2] + (1,), np.float32)], axis=2)
+            if self.anchor_detail and self._frame_hp is None:   # once per frame, for the detail term
+                self._frame_hp = [highpass(f, DETAIL_SIGMA_M * self._px_per_m(c))
+                                  for f, c in zip(self._frame, self.cameras)]
+            alpha = (self._frame_hp[v][y0:y1, x0:x1][::-1, :, None] if self.anchor_detail
+                     else np.ones(real.shape[:2] + (1,), np.float32))
+            real4 = np.concatenate([real, alpha], axis=2)
             bg = (float_texture(np.ascontiguousarray(self._background[v][y0:y1, x0:x1][::-1]))
                   if self._background is not None else self._no_bg)
             views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4), bg=bg,
@@ -676,7 +726,7 @@ class GPUPartRenderer:
         data = self._data_texture(S, shifts, rects)
         t = self._pass_target("tiles", FW, FH)
         sh = gpu_shaders.get("crit" + self._variant + ("_anchor" if self.anchor is not None else ""),
-                             region=self.region_weight)
+                             region=self.region_weight, detail=self.anchor_detail if self.anchor is not None else 0.0)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, FW, FH)
             t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)

@@ -13,6 +13,9 @@ Conventions shared with ``gpu_render``:
   selects the per-vertex fallback colour.
 * ``fcol`` / ``fcol2``: the fallback colour is the vertex's body part's mean texture colour (the
   region term, compiled in as ``REGION_W``, compares every part pixel with it).
+* Alpha of ``atlas2`` and of ``real`` (with the anchor's *detail* term, compiled in as
+  ``ANCHOR_DETAIL``): the grey image's high-pass (grey minus its Gaussian blur, 0..1 units,
+  ``gpu_render.DETAIL_SIGMA``); 1 otherwise (unused).
 * ``static_zl`` (RGBA32F): r = camera depth z of the static body (1e30 = empty), g = label.
 """
 from __future__ import annotations
@@ -55,16 +58,18 @@ vec3 sample_atlas(vec2 t)
 """
 
 
-def _puppet_info(mode, rigid=False, anchor=False, region=0.0):
+def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
     """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
     ``rigid``: skin by the first (dominant) bone only; ``anchor`` ('crit' only): also compare with the
     anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it); ``region``
-    ('crit' only): the region term's weight, compiled in (0 = no region term)."""
+    ('crit' only): the region term's weight, compiled in (0 = no region term); ``detail`` (with
+    ``anchor``): weight 0..1 of the anchor's detail term, compiled in (0 = none)."""
     import gpu
 
     iface = gpu.types.GPUStageInterfaceInfo(
         f"mocap_puppet_{mode}{'_rigid' if rigid else ''}{'_anchor' if anchor else ''}"
-        f"{f'_region{int(round(region * 1e6))}' if region else ''}_iface")
+        f"{f'_region{int(round(region * 1e6))}' if region else ''}"
+        f"{f'_detail{int(round(detail * 1e6))}' if detail else ''}_iface")
     iface.smooth("VEC2", "v_uvt")
     iface.smooth("VEC3", "v_fcol")
     if anchor:
@@ -112,6 +117,12 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0):
             info.define("REGION_W", f"{float(region):.6f}")
         if anchor:
             info.sampler(5, "FLOAT_2D", "atlas2")   # the anchor texture set's atlas
+            if detail:
+                # detail term weight 0..1 (compile-time, as REGION_W): the anchor pixel's error mixes in
+                # DETAIL_GAIN x the difference of the high-pass grey values (the alpha channels), which
+                # a smooth change of shading leaves alone
+                info.define("ANCHOR_DETAIL", f"{float(detail):.6f}")
+                info.define("DETAIL_GAIN", f"{float(DETAIL_GAIN):.6f}")
         info.fragment_out(0, "VEC4", "out_terms")
     else:
         info.fragment_out(0, "VEC4", "out_zl")
@@ -161,8 +172,12 @@ void main()
   float e = dot(abs(synt - rl), vec3(85.0));  /* mean over RGB, 0..255 units */
 #ifdef ANCHOR
   {
-    vec3 synt2 = (v_uvt2.x < 0.0) ? v_fcol2 : texture(atlas2, v_uvt2 / vec2(textureSize(atlas2, 0))).rgb;
-    e = mix(e, dot(abs(synt2 - rl), vec3(85.0)), bgparams.w);
+    vec4 s2 = (v_uvt2.x < 0.0) ? vec4(v_fcol2, 0.0) : texture(atlas2, v_uvt2 / vec2(textureSize(atlas2, 0)));
+    float e2 = dot(abs(s2.rgb - rl), vec3(85.0));
+#ifdef ANCHOR_DETAIL
+    e2 = mix(e2, 255.0 * DETAIL_GAIN * abs(s2.a - texelFetch(real, p, 0).a), ANCHOR_DETAIL);
+#endif
+    e = mix(e, e2, bgparams.w);
   }
 #endif
 #ifdef REGION_W
@@ -262,6 +277,10 @@ void main()
     return info
 
 
+DETAIL_GAIN = 2.0
+"""Scale of the detail term: intensity units (0..255) per unit of high-pass grey difference, x 255."""
+
+
 _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_info("crit"),
              "static_rigid": lambda: _puppet_info("static", True), "crit_rigid": lambda: _puppet_info("crit", True),
              "crit_anchor": lambda: _puppet_info("crit", anchor=True),
@@ -269,20 +288,21 @@ _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_i
              "reduce": _reduce_info, "flat": _flat_info}
 
 
-def get(name, region=0.0):
+def get(name, region=0.0, detail=0.0):
     """The cached ``GPUShader`` ``name`` ('static', 'crit', '..._rigid', 'crit..._anchor', 'reduce', 'flat'),
     created on first use; ``region`` > 0 (a 'crit' shader): the variant with that region-term weight
-    compiled in (one shader per weight in use)."""
+    compiled in, ``detail`` > 0 (a 'crit..._anchor' shader) the same for the anchor's detail term (one
+    shader per weights in use)."""
     import gpu
 
-    region = float(region)
-    key = (name, region)
+    region, detail = float(region), float(detail)
+    key = (name, region, detail)
     sh = _CACHE.get(key)
     if sh is None:
-        if region:
-            if not name.startswith("crit"):
-                raise ValueError(f"shader {name!r} has no region term")
-            info = _puppet_info("crit", "_rigid" in name, "_anchor" in name, region)
+        if region or detail:
+            if not name.startswith("crit") or (detail and "_anchor" not in name):
+                raise ValueError(f"shader {name!r} has no {'region' if region else 'detail'} term")
+            info = _puppet_info("crit", "_rigid" in name, "_anchor" in name, region, detail)
         else:
             info = _BUILDERS[name]()
         sh = _CACHE[key] = gpu.shader.create_from_info(info)

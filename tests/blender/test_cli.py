@@ -190,7 +190,7 @@ def test_tracked_blend_holds_the_architecture_contents(tracked, job, res):
 def test_track_with_the_background_term_and_anchor_weight(built, job, res):
     out, _ = built
     r = C.run_cli(["track", "--scene", out / "subject.blend", "--take", job / "take.json", "--frames", "1:3",
-                   "--background", "40", "--anchor", "0.5", "--anchor-keyframes", "4", "--region", "0.2", "--stills", "first", "--out", out / "tracked_bg.blend", "--report",
+                   "--background", "40", "--anchor", "0.5", "--anchor-keyframes", "4", "--region", "0.2", "--stills", "first", "--anchor-detail", "0.5", "--out", out / "tracked_bg.blend", "--report",
                    out / "report_bg.json"], res)
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.load(open(out / "report_bg.json"))
@@ -201,6 +201,7 @@ def test_track_with_the_background_term_and_anchor_weight(built, job, res):
     with open(job / "capture.json") as f:
         views = sorted(v["name"] for v in json.load(f)["views"])
     assert rep["tracking"]["stills"] == "first" and sorted(rep["tracking"]["still_views"]) == views
+    assert rep["tracking"]["anchor_detail"] == 0.5
     assert rep["tracking"]["anchor_frames"][:1] == [1]   # the first frame's texture is always the first keyframe
 
 
@@ -363,6 +364,8 @@ def test_frames_outside_the_take(frames, needles, job, built, res, tmp_path):
     (["track", "--take", "t.json", "--out", "t.blend", "--anchor", "1.5"], ["--anchor 1.5", "between 0 (off) and 1"]),
     (["track", "--take", "t.json", "--out", "t.blend", "--anchor-keyframes", "0"], ["--anchor-keyframes 0", "integer >= 1"]),
     (["track", "--take", "t.json", "--out", "t.blend", "--region", "2"], ["--region 2", "between 0 (off) and 1"]),
+    (["track", "--take", "t.json", "--out", "t.blend", "--anchor-detail", "2"], ["--anchor-detail 2", "between 0 (off) and 1"]),
+    (["track", "--take", "t.json", "--out", "t.blend", "--stills", "all"], ["--stills", "invalid choice"]),
     (["export", "--scene", "x.blend"], ["required", "--out"]),
 ])
 def test_bad_command_line_exit_2(argv, needles, res, tmp_path):

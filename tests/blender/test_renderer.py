@@ -427,6 +427,45 @@ def test_anchor_texture_mixes_the_two_texture_errors(rig):
     assert np.allclose(crit(ts_b, bank.texture_set(), 1.0).error, ea, atol=0.05)
 
 
+def test_anchor_detail_term_ignores_a_brightness_change(rig):
+    """The anchor's detail term (beyond the thesis) compares high-pass grey images: a frame made 60 units
+    brighter everywhere leaves it unchanged (the high-pass of a constant is 0), while the colour error
+    grows by about 60; it still shows a misplaced arm, and it mixes linearly with the colour error."""
+    from mocap_addon.blender import gpu_render
+
+    r, cams, rng, pose, ts_a, frame, _ = _set_a_scene(rig, seed=13)
+    dark = {k: v // 2 for k, v in _noise_images(rng, cams).items()}   # 0..127: +60 does not clip
+    ts_a = r.learn_textures(dark, pose)
+    frame = {}
+    for v, c in enumerate(cams):
+        img, lab, _ = r.render(pose, v)
+        frame[c.name] = np.where(lab[..., None] > 0, img, np.uint8(60))
+    bright = {k: v + np.uint8(60) for k, v in frame.items()}
+    ua = rig.role_bones("upper_arm_l")
+    P = np.repeat(pose[None], 3, 0)
+    for k in range(1, 3):
+        P[k, ua[0]] = axis_angle([0, 0, 1], 0.1 * k)
+
+    def crit(images, detail):
+        r.set_frame(images)
+        r.set_anchor(ts_a, 1.0, detail=detail)
+        r.begin_part(ua, pose)
+        res = r.evaluate(P)
+        r.end_part()
+        return res.error
+
+    e0, e1 = crit(frame, 0.0), crit(frame, 1.0)
+    b0, b1 = crit(bright, 0.0), crit(bright, 1.0)
+    assert np.allclose(b0[0] - e0[0], 60.0, atol=3.0)                 # the colour error sees the change
+    assert np.allclose(b1, e1, atol=0.05)                             # the detail term does not
+    assert e1[0] < 0.6 * e1[2]                                        # and still sees a misplaced arm
+    assert np.allclose(crit(frame, 0.5), 0.5 * (e0 + e1), atol=0.05)
+    hp = gpu_render.highpass(np.full((20, 30, 3), 77, np.uint8), 3.0)
+    assert hp.shape == (20, 30) and np.abs(hp).max() < 1e-6
+    with pytest.raises(Exception, match="detail weight"):
+        r.set_anchor(ts_a, 1.0, detail=1.5)
+
+
 def test_region_term_compares_part_pixels_with_the_part_colour(rig):
     """The region term (beyond the thesis) mixes in |part colour - real| per part pixel, the part colour
     being the part's mean texture colour (the anchor set's when there is one): at weight 1 the error is

@@ -1,6 +1,7 @@
 """End to end on real pixels: Cycles footage (not the tracker's renderer) -> GPU part renderer ->
 simplex annealing tracker.  Small: 32 frames at 160x120, two views, true cameras, pre-positioned
-start from noisy first-frame clicks (never the true pose)."""
+start from noisy first-frame clicks (never the true pose), the tracker's default options (the anchor
+holding the 6 capture stills' texture)."""
 import os
 import sys
 
@@ -43,7 +44,10 @@ def test_tracks_elbow_on_cycles_footage(clip):
                            for c in cams}
 
     opt = TrackOptions(search=AnnealOptions(method="sa", max_evals=80, seed=0))
-    res = run(track(r, rig, frames(), pre.pose, opt, textures=learner))
+    # the anchor's capture-stills texture, as the CLI gives it (the clip's 6 stills of the subject's stance)
+    stills = bench.stills_texture(rig, r, clip["stills"], clip)
+    assert len(stills.images) >= 4 and stills.owner.max() >= 0     # the video cameras' own stills among them
+    res = run(track(r, rig, frames(), pre.pose, opt, textures=learner, still_textures=stills))
     poses = np.array([f.pose for f in res.frames])
     got = bench.score(rig, truth, poses, "lr")
     held = bench.score(rig, truth, np.repeat(pre.pose[None], len(truth), 0), "lr")   # no tracking

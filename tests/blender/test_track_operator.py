@@ -65,6 +65,11 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     assert props["anchor_keyframes"].hard_min == 1
     assert props["region"].default == pytest.approx(DEFAULT_REGION)
     assert (props["region"].hard_min, props["region"].hard_max) == (0.0, 1.0)
+    from mocap_addon.tracker import DEFAULT_ANCHOR_DETAIL, DEFAULT_STILLS, STILLS_MODES
+    assert props["anchor_detail"].default == pytest.approx(DEFAULT_ANCHOR_DETAIL)
+    assert (props["anchor_detail"].hard_min, props["anchor_detail"].hard_max) == (0.0, 1.0)
+    assert props["stills"].default == DEFAULT_STILLS
+    assert sorted(i.identifier for i in props["stills"].enum_items) == sorted(STILLS_MODES)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
     b = rig.bone_names[ArmDofs(rig, "l").fore[0]]

@@ -8,8 +8,8 @@ from mocap_addon.criterion import LOW_CONFIDENCE_V, batched_skinning, combine, s
 from mocap_addon.errors import MocapError
 from mocap_addon.mesh_lod import cluster_faces
 from mocap_addon.skeleton import axis_angle, identity_pose, skinning_matrices
-from mocap_addon.texture import (AnchorBank, TextureLearner, learn_textures, rasterize, still_textures,
-                                 vertex_visibility)
+from mocap_addon.texture import (AnchorBank, TextureLearner, learn_textures, match_colours, rasterize,
+                                 still_textures, vertex_visibility)
 
 
 def _cam(center=(0.0, -3.0, 0.0), target=(0.0, 0.0, 0.0), size=(64, 48), f=60.0, name="c"):
@@ -170,6 +170,26 @@ def test_still_textures_fill_the_anchor_where_no_keyframe_saw():
     assert ts.owner.tolist() == [0, -1] and ts.sources(0).tolist() == [0, 0, 0, 0]
     with pytest.raises(MocapError, match="stills"):
         still_textures(stills, imgs, verts, faces, interest=np.zeros(len(faces), bool))
+
+
+def test_match_colours_scales_the_stills_to_the_video():
+    """A photo 0.8 / 0.5 / 1.25 times as bright per channel as the video: the gains undo it (part
+    colours least squares), clipped to 1/2..2; the input set is left as it was."""
+    verts, faces = _two_squares()
+    cam = _cam(name="front")
+    rng = np.random.default_rng(3)
+    video = (rng.random((48, 64, 3)) * 150 + 40).astype(np.uint8)
+    photo = np.clip(video * np.array([0.8, 0.5, 1.25]), 0, 255).astype(np.uint8)
+    parts = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    ref = learn_textures([cam], [video], verts, faces, parts, n_parts=2)
+    st = still_textures([cam], [photo], verts, faces, parts, n_parts=2, owners=[0])
+    out = match_colours(st, ref)
+    assert np.allclose(out.part_color, ref.part_color, atol=0.01)
+    ratio = out.images[0].reshape(-1, 3).mean(axis=0) / st.images[0].reshape(-1, 3).mean(axis=0)
+    assert np.allclose(ratio, [1 / 0.8, 2.0, 0.8], rtol=0.03)
+    assert np.allclose(st.part_color, learn_textures([cam], [photo], verts, faces, parts, n_parts=2).part_color)
+    dark = still_textures([cam], [photo // 8], verts, faces, parts, n_parts=2, owners=[0])
+    assert np.all(match_colours(dark, ref).images[0] <= 2 * dark.images[0].astype(int) + 1)   # gain clipped at 2
 
 
 def test_criterion_pooling_penalty_and_confidence():

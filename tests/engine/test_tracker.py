@@ -71,7 +71,7 @@ def test_hierarchy_and_least_occluded_first(setup, sample_rig):
     occ = {f: {PARTS.index("upper_arm_l"): 0.4, PARTS.index("forearm_l"): 0.9,
                PARTS.index("forearm_r"): 0.5} for f in range(N)}
     r = MockRenderer(sample_rig, cams, poses, occlusion=occ)
-    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=40), torso_check=False)
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=40), torso_check=False, twist_in_forearm=False)
     run(track(r, sample_rig, frame_images(cams, 1), start, opt))
     begins = [e[1] for e in r.log if e[0] == "begin"]
     a_l, a_r = arms["l"], arms["r"]
@@ -111,7 +111,8 @@ def test_twist_in_forearm_searches_the_shoulder_twist_with_the_forearm(setup, sa
     cams, arms, P, poses, start = setup
     o = TrackOptions.from_dict({"twist_in_forearm": True})
     from mocap_addon.tracker import _stages
-    assert dict(_stages(o))["forearm"] == (2, 3, 4) and dict(_stages(TrackOptions()))["forearm"] == (3, 4)
+    assert dict(_stages(o))["forearm"] == (2, 3, 4) and dict(_stages(TrackOptions(twist_in_forearm=False)))["forearm"] == (3, 4)
+    assert TrackOptions().twist_in_forearm      # the default (README)
     r = MockRenderer(sample_rig, cams, poses)
     opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=120, seed=1), twist_in_forearm=True,
                        torso_check=False, arms=("l",))
@@ -200,3 +201,42 @@ def test_region_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig):
     assert r.log[0] == ("region", 0.25) and sum(e[0] == "region" for e in r.log) == 1
     assert TrackOptions().region == DEFAULT_REGION
     run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 1), start, opt))
+
+
+def test_still_textures_and_the_detail_weight_reach_the_anchor(setup, sample_rig):
+    """``track(still_textures=...)`` puts the stills' texture in the anchor as ``TrackOptions.stills``
+    says (first: before the video's keyframes; off: not at all), and ``anchor_detail`` is handed to
+    the renderer's ``set_anchor``."""
+    from mocap_addon.texture import TextureLearner, still_textures
+
+    cams, arms, P, poses, start = setup
+
+    class WithAnchor(MockRenderer):
+        def set_anchor(self, ts, w, detail=0.0):
+            self.log.append(("anchor", ts, w, detail))
+
+    def frames(n):
+        for f in range(n):
+            yield f + 1, {c.name: np.full((240, 320, 3), f, np.uint8) for c in cams}
+
+    rig = sample_rig
+    st = still_textures(cams, [np.full((240, 320, 3), 200, np.uint8)] * 2, rig.verts, rig.faces,
+                        rig.vertex_parts(), owners=[0, 1])
+    for mode, detail in (("first", 0.5), ("off", 0.0)):
+        r = WithAnchor(rig, cams, poses)
+        opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=10, seed=1), torso_check=False, arms=("l",),
+                           stills=mode, anchor_detail=detail)
+        run(track(r, rig, frames(2), start, opt, textures=TextureLearner(cams, rig.faces, rig.vertex_parts()),
+                  still_textures=st))
+        _, ts, w, d = next(e for e in r.log if e[0] == "anchor")
+        assert w == opt.anchor and d == detail
+        from_stills = [i for i, im in enumerate(ts.images) if np.all(im == 200)]
+        if mode == "first":
+            assert len(from_stills) == len(st.images) and set(ts.rank[from_stills]) == {0}
+            assert set(ts.rank) == {0, 1}             # the first frame's keyframe comes after them
+        else:
+            assert not from_stills and ts.rank is None
+    with pytest.raises(MocapError, match="tracking.stills"):
+        TrackOptions.from_dict({"stills": "always"})
+    with pytest.raises(MocapError, match="tracking.anchor_detail"):
+        TrackOptions.from_dict({"anchor_detail": 2.0})
