@@ -236,10 +236,16 @@ def still_views(scene, arm_obj):
     st = getattr(scene, "mocap", None)
     out = []
     for v in (st.views if st is not None else ()):
-        path = bpy.path.abspath(v.image_path) if v.image_path else ""
-        if v.camera is None or not v.calibrated or not path or not os.path.isfile(path):
+        if v.camera is None or not v.calibrated:
             continue
-        out.append((cam_io.camera_from_blender(v.camera, scene=scene).copy(name=v.name), path))
+        # the camera's background image first: Blender remaps its relative path when the .blend is
+        # saved elsewhere, which it does not do for the view's path string
+        paths = [bpy.path.abspath(b.image.filepath, library=b.image.library)
+                 for b in v.camera.data.background_images if b.image is not None and b.image.filepath]
+        paths += [bpy.path.abspath(v.image_path)] if v.image_path else []
+        path = next((p for p in paths if os.path.isfile(p)), None)
+        if path is not None:
+            out.append((cam_io.camera_from_blender(v.camera, scene=scene).copy(name=v.name), path))
     return out, (None if out else "no calibrated view has its photo on disk: the anchor does not use the "
                  "stills' texture")
 

@@ -230,12 +230,13 @@ def test_still_textures_and_the_detail_weight_reach_the_anchor(setup, sample_rig
                   still_textures=st))
         _, ts, w, d = next(e for e in r.log if e[0] == "anchor")
         assert w == opt.anchor and d == detail
-        from_stills = [i for i, im in enumerate(ts.images) if np.all(im == 200)]
         if mode == "first":
-            assert len(from_stills) == len(st.images) and set(ts.rank[from_stills]) == {0}
-            assert set(ts.rank) == {0, 1}             # the first frame's keyframe comes after them
+            n_kf = len(ts.images) - len(st.images)     # the bank lists the keyframes' images, then the stills'
+            assert n_kf > 0 and ts.rank.tolist() == [1] * n_kf + [0] * len(st.images)
+            # the stills' colours were matched to the first frame's (uniform 0 there: the gain's floor 1/2)
+            assert all(np.all(im == 100) for im in ts.images[n_kf:])
         else:
-            assert not from_stills and ts.rank is None
+            assert ts.rank is None and not any(np.all(im >= 100) for im in ts.images)
     with pytest.raises(MocapError, match="tracking.stills"):
         TrackOptions.from_dict({"stills": "always"})
     with pytest.raises(MocapError, match="tracking.anchor_detail"):
