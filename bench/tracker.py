@@ -315,27 +315,18 @@ def main(argv=None):
     from mocap_addon.skeleton import identity_pose
 
     w, h = (int(x) for x in args.size.split("x"))
-    from mocap_addon.tracker import DEFAULT_ANCHOR, DEFAULT_ANCHOR_KEYFRAMES, DEFAULT_REGION
-    if args.region is None:
-        args.region = DEFAULT_REGION
-    if args.anchor is None:
-        args.anchor = DEFAULT_ANCHOR
-    if args.anchor_keyframes is None:
-        args.anchor_keyframes = DEFAULT_ANCHOR_KEYFRAMES
-    from mocap_addon.tracker import DEFAULT_SMOOTH, DEFAULT_TWIST_IN_FOREARM
-    if args.smooth is None:
-        args.smooth = DEFAULT_SMOOTH
-    if args.twist_in_forearm is None:
-        args.twist_in_forearm = DEFAULT_TWIST_IN_FOREARM
-    if args.anchor_detail is None:
-        from mocap_addon.tracker import DEFAULT_ANCHOR_DETAIL
-        args.anchor_detail = DEFAULT_ANCHOR_DETAIL
-    if args.stills is None:
-        from mocap_addon.tracker import DEFAULT_STILLS
-        args.stills = DEFAULT_STILLS
+    import mocap_addon.tracker as T
+    # options left unset take the tracker's defaults (what the CLI and the operator use)
+    for opt, default in (("region", T.DEFAULT_REGION), ("anchor", T.DEFAULT_ANCHOR),
+                         ("anchor_keyframes", T.DEFAULT_ANCHOR_KEYFRAMES), ("smooth", T.DEFAULT_SMOOTH),
+                         ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
+                         ("stills", T.DEFAULT_STILLS)):
+        if getattr(args, opt) is None:
+            setattr(args, opt, default)
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
-        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, stills {args.stills}, anchor detail {args.anchor_detail}, skinning {'linear blend' if args.lbs else 'rigid'}")
+        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, stills {args.stills}, "
+        f"anchor detail {args.anchor_detail}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]
