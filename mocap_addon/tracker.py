@@ -189,8 +189,9 @@ class TrackOptions:
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills", "anchor_detail",
-                 "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
+                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
+                 "anchor_detail", "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor",
+                 "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")

@@ -85,7 +85,8 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                 "compared with the part's mean colour, which shows the arm's "
                                                 "outline even where the textures drifted (0 = off)")
 
-    anchor_detail: bpy.props.FloatProperty(name="Anchor detail", default=0.5, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR_DETAIL
+    anchor_detail: bpy.props.FloatProperty(name="Anchor detail", default=0.5,  # tracker.DEFAULT_ANCHOR_DETAIL
+                                           min=0.0, max=1.0,
                                            description="Weight of the detail term in the error against the "
                                                        "anchor: high-pass grey images, which a change of "
                                                        "shading leaves alone (0 = colour only)")
