@@ -50,6 +50,10 @@ the video's keyframes (bench/tracker.py, README)."""
 DEFAULT_ANCHOR_DETAIL = 0.5
 """Default weight of the anchor's detail term (``TrackOptions.anchor_detail``; README)."""
 
+DEFAULT_ALT_STARTS = (0.0, 0.5)
+"""Default other starts of each part search (``TrackOptions.alt_starts``): the last pose and half the
+predicted change (bench/tracker.py, README)."""
+
 DEFAULT_TWIST_IN_FOREARM = True
 DEFAULT_SMOOTH = 1.0
 """Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: README)."""
@@ -113,6 +117,11 @@ class TrackOptions:
         (:data:`SCAN_GRID_DEG`: elbow +-15 deg x forearm twist +-40 deg) and the search starts from its
         best point when that is clearly better (:data:`SCAN_MARGIN`), against fast twists between
         frames or a twist that drifted.
+    alt_starts : tuple of float, beyond the thesis (with ``predict``): before each part search the
+        frame's start (the constant-velocity prediction) and these other starts, the last frame's pose
+        plus each fraction of the predicted change, are scored in one renderer pass and the search
+        starts from the best: the prediction overshoots when a joint stops or turns. () = off;
+        default :data:`DEFAULT_ALT_STARTS`.
     step_scale : float, multiplies the initial simplex steps (``dofs.steps``).
     polish_evals : int, beyond the thesis: after the hierarchical stages, a joint Nelder-Mead over all
         free DOFs of each arm (half steps, this many evaluations, scoring upper arm + forearm + hand),
@@ -171,6 +180,7 @@ class TrackOptions:
     hand_in_forearm: bool = True
     twist_in_forearm: bool = DEFAULT_TWIST_IN_FOREARM
     scan: bool = False
+    alt_starts: tuple = DEFAULT_ALT_STARTS
     step_scale: float = 1.0
     torso_check: bool = True
     torso_check_every: int = 5
@@ -190,8 +200,8 @@ class TrackOptions:
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
                  "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
-                 "anchor_detail", "torso_check", "torso_check_every", "polish_evals", "torso_warn_factor",
-                 "torso_warn_min"}
+                 "anchor_detail", "alt_starts", "torso_check", "torso_check_every", "polish_evals",
+                 "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
@@ -206,6 +216,13 @@ class TrackOptions:
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_stills_mode(d.get("stills", DEFAULT_STILLS))
+        if "alt_starts" in d:
+            alt = d["alt_starts"]
+            if not isinstance(alt, (list, tuple)) or not all(isinstance(w, (int, float)) and not isinstance(w, bool)
+                                                             and 0 <= w <= 1 for w in alt):
+                raise MocapError(f"tracking.alt_starts {alt!r}: must be a list of fractions between 0 and 1",
+                                 where="tracking.alt_starts")
+            d["alt_starts"] = tuple(float(w) for w in alt)
         return cls(arms=arms, search=search, dofs=dofs, **d)
 
 
@@ -352,7 +369,7 @@ def _depth_maps(renderer, pose, root_offset):
 
 
 def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_factor, root_offset,
-                 scan_stage=None, smooth=0.0):
+                 scan_stage=None, smooth=0.0, alts=None):
     """One part search: the static body rendered once (``begin_part``), then the free DOFs searched.
 
     Parameters
@@ -376,6 +393,12 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
         if scan_stage is not None:
             x0, n_evals = _scan_start(obj, x0, free, scan_stage, lo, hi)
             n_calls = int(n_evals > 0)
+        if alts:   # other starts (TrackOptions.alt_starts), scored in one pass: the search starts at the best
+            X = np.clip(np.array([x0] + [a_[f] for a_ in alts]), lo, hi)
+            E = obj(X)
+            x0 = X[int(np.argmin(E))]
+            n_evals += len(X)
+            n_calls += 1
         res = minimize(obj, x0, arm.step[f] * step_factor, lo, hi, options)
         out[f] = res.x
         n_evals += res.n_evals
@@ -518,9 +541,14 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                     masks += [_part_id(f"hand_{s}")]
                 so = AnnealOptions(**{**opt.search.__dict__, "seed": opt.search.seed + 1000 * index + 10 * level
                                       + (s == "r")})
+                alts = None
+                if opt.alt_starts and opt.predict and index > 0:
+                    # the last pose plus these fractions of the predicted change (the prediction overshoots
+                    # when a joint stops)
+                    alts = [a.clip(params[s] + w * (start[s] - params[s])) for w in opt.alt_starts]
                 cur[s], obj, ne, nc = _search_part(renderer, a, pose, cur[s], free, bones, masks, so,
                                                    opt.step_scale, root_offset, stage if opt.scan else None,
-                                                   opt.smooth)
+                                                   opt.smooth, alts)
                 n_evals += ne
                 n_calls += nc
                 pose = a.apply(pose, cur[s])[0]

@@ -241,3 +241,37 @@ def test_still_textures_and_the_detail_weight_reach_the_anchor(setup, sample_rig
         TrackOptions.from_dict({"stills": "always"})
     with pytest.raises(MocapError, match="tracking.anchor_detail"):
         TrackOptions.from_dict({"anchor_detail": 2.0})
+
+
+def test_alt_starts_score_other_starts_in_one_pass(setup, sample_rig):
+    """``alt_starts``: before a part search the frame's start and the other starts are scored in one
+    batch and the search begins at the best. With a 3-evaluation budget (the initial simplex only) the
+    result stays at the start it was given: the truth among the alternatives wins over a far start."""
+    from mocap_addon.tracker import _search_part
+
+    cams, arms, P, poses, start = setup
+    a = arms["l"]
+    r = MockRenderer(sample_rig, cams, poses)
+    r.set_frame({c.name: np.full((2, 2, 3), 3, np.uint8) for c in cams})
+    truth = P["l"][3]
+    far = truth + np.radians([0, 0, 0, 40.0, 60.0])
+    pose = a.apply(identity_pose(sample_rig), truth)[0]
+    so = AnnealOptions(method="nm", max_evals=3, seed=0)
+    free = (3, 4)
+    part = [PARTS.index("forearm_l"), PARTS.index("hand_l")]
+    got, _, n, _ = _search_part(r, a, pose, far, free, a.fore, part, so, 1.0, None, alts=[truth])
+    assert n == 2 + 3 and np.degrees(np.abs(got - truth)[[3, 4]]).max() < 15.0
+    plain, _, n0, _ = _search_part(r, a, pose, far, free, a.fore, part, so, 1.0, None)
+    assert n0 == 3 and np.degrees(np.abs(plain - truth)[[3, 4]]).max() > 25.0
+    # in a take: one more batch per part search from the second frame on
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",))
+    assert opt.alt_starts == (0.0, 0.5)
+    on = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 3), start, opt))
+    opt.alt_starts = ()
+    off = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 3), start, opt))
+    assert on.frames[0].n_evals == off.frames[0].n_evals
+    assert all(f.n_calls > g.n_calls for f, g in zip(on.frames[1:], off.frames[1:]))
+    assert TrackOptions.from_dict({"alt_starts": [0, 0.25]}).alt_starts == (0.0, 0.25)
+    for bad in ({"alt_starts": 0.5}, {"alt_starts": [2.0]}, {"alt_starts": ["x"]}):
+        with pytest.raises(MocapError, match="tracking.alt_starts"):
+            TrackOptions.from_dict(bad)
