@@ -62,7 +62,7 @@ def test_tracks_both_arms(setup, sample_rig, method):
             assert err[:2].max() < 2.0, (method, fr.frame, s, err)
             assert err[4] < 5.0, (method, fr.frame, s, err)      # forearm twist
         assert set(fr.criterion) == {"upper_arm_l", "upper_arm_r", "forearm_l", "forearm_r"}
-        assert fr.n_evals > 0 and fr.n_evals <= 4 * 250 + 10
+        assert fr.n_evals > 0 and fr.n_evals <= 4 * (250 + 1 + len(opt.alt_starts)) + 10   # + the other starts
     assert r.n_evals >= sum(f.n_evals for f in res.frames)
 
 
