@@ -5,7 +5,10 @@ PartRenderer` and the pose that minimises the criterion (7.6) is searched with
 :func:`mocap_addon.anneal.minimize`, hierarchically (7.3): first the upper arms (3 DOF each), then
 the forearms (elbow flexion + forearm twist), and among siblings (left / right, same level) the
 least occluded part first (7.6, occlusion ratio 7.8).  Each frame starts from the previous frame's
-pose, optionally advanced by a constant-velocity prediction.
+pose, optionally advanced by a constant-velocity prediction (beyond the thesis, each part search first
+scores a few other starts, ``TrackOptions.alt_starts``).  Beyond the thesis too, the criterion mixes
+in an *anchor* texture that does not drift: the capture stills' texture and the video's keyframes
+(:class:`~mocap_addon.texture.AnchorBank`, ``TrackOptions.anchor`` / ``stills`` / ``anchor_detail``).
 
 The torso is assumed static (the thesis fixes the shoulders, 7.8): the criterion over the torso
 part is measured every frame and a warning is raised when it rises well above its first-frame value
