@@ -53,9 +53,10 @@ the video's keyframes (bench/tracker.py, README)."""
 DEFAULT_ANCHOR_DETAIL = 0.5
 """Default weight of the anchor's detail term (``TrackOptions.anchor_detail``; README)."""
 
-DEFAULT_ALT_STARTS = (0.0, 0.5)
-"""Default other starts of each part search (``TrackOptions.alt_starts``): the last pose and half the
-predicted change (bench/tracker.py, README)."""
+DEFAULT_ALT_STARTS = (0.0, 0.5, 1.5)
+"""Default other starts of each part search (``TrackOptions.alt_starts``): the last pose, half and one
+and a half times the predicted change (bench/tracker.py, 8 seeds: sum of the six mean errors 53.0
+against 59.6 with (0, 0.5) and 81.8 without; README)."""
 
 DEFAULT_TWIST_IN_FOREARM = True
 DEFAULT_SMOOTH = 1.0
@@ -122,7 +123,7 @@ class TrackOptions:
         frames or a twist that drifted.
     alt_starts : tuple of float, beyond the thesis (with ``predict``): before each part search the
         frame's start (the constant-velocity prediction) and these other starts, the last frame's pose
-        plus each fraction of the predicted change, are scored in one renderer pass and the search
+        plus each multiple (0..2) of the predicted change, are scored in one renderer pass and the search
         starts from the best: the prediction overshoots when a joint stops or turns. () = off;
         default :data:`DEFAULT_ALT_STARTS`.
     step_scale : float, multiplies the initial simplex steps (``dofs.steps``).
@@ -222,8 +223,8 @@ class TrackOptions:
         if "alt_starts" in d:
             alt = d["alt_starts"]
             if not isinstance(alt, (list, tuple)) or not all(isinstance(w, (int, float)) and not isinstance(w, bool)
-                                                             and 0 <= w <= 1 for w in alt):
-                raise MocapError(f"tracking.alt_starts {alt!r}: must be a list of fractions between 0 and 1",
+                                                             and 0 <= w <= 2 for w in alt):
+                raise MocapError(f"tracking.alt_starts {alt!r}: must be a list of fractions between 0 and 2",
                                  where="tracking.alt_starts")
             d["alt_starts"] = tuple(float(w) for w in alt)
         return cls(arms=arms, search=search, dofs=dofs, **d)

@@ -265,13 +265,14 @@ def test_alt_starts_score_other_starts_in_one_pass(setup, sample_rig):
     assert n0 == 3 and np.degrees(np.abs(plain - truth)[[3, 4]]).max() > 25.0
     # in a take: one more batch per part search from the second frame on
     opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",))
-    assert opt.alt_starts == (0.0, 0.5)
+    from mocap_addon.tracker import DEFAULT_ALT_STARTS
+    assert opt.alt_starts == DEFAULT_ALT_STARTS and len(DEFAULT_ALT_STARTS) >= 2
     on = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 3), start, opt))
     opt.alt_starts = ()
     off = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 3), start, opt))
     assert on.frames[0].n_evals == off.frames[0].n_evals
     assert all(f.n_calls > g.n_calls for f, g in zip(on.frames[1:], off.frames[1:]))
     assert TrackOptions.from_dict({"alt_starts": [0, 0.25]}).alt_starts == (0.0, 0.25)
-    for bad in ({"alt_starts": 0.5}, {"alt_starts": [2.0]}, {"alt_starts": ["x"]}):
+    for bad in ({"alt_starts": 0.5}, {"alt_starts": [2.5]}, {"alt_starts": [-0.5]}, {"alt_starts": ["x"]}):
         with pytest.raises(MocapError, match="tracking.alt_starts"):
             TrackOptions.from_dict(bad)
