@@ -190,8 +190,8 @@ class TextureSet:
         src = np.full(F, -1, np.int64)
         for r in np.unique(rank):
             idx = np.flatnonzero(rank == r)
-            own, other = idx[owner[idx] == view], idx
-            best = other[np.argmax(area[other], axis=0)]
+            own = idx[owner[idx] == view]
+            best = idx[np.argmax(area[idx], axis=0)]
             choice = np.where(area[best, np.arange(F)] > 0, best, -1)
             if len(own):
                 vis = self.face_visible[own]
@@ -285,6 +285,11 @@ class TextureLearner:
         return True
 
 
+def px_per_m(camera, centre) -> float:
+    """Pixels per metre in ``camera``'s image at a point ``centre`` (3,): focal over its depth."""
+    return camera.focal / max(float(camera.R[2] @ np.asarray(centre, float) + camera.t[2]), 1e-3)
+
+
 def _crop(img, uv, faces, keep, area, pad):
     """Crop ``img`` to the pixels of the triangles ``keep`` (+ ``pad``).
 
@@ -342,7 +347,7 @@ def still_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15,
         raise MocapError("none of the stills sees the tracked parts: no still texture for the anchor", where="stills")
     E = [(int(owners[c]), *_crop(ts.images[c], ts.uv[c], faces, keep[c], ts.face_area[c], crop_pad)) for c in used]
     centre = np.asarray(verts, float).mean(axis=0)
-    scale = [cameras[c].focal / max(float(cameras[c].R[2] @ centre + cameras[c].t[2]), 1e-3) for c in used]
+    scale = [px_per_m(cameras[c], centre) for c in used]
     return TextureSet(images=[e[1] for e in E], uv=np.array([e[2] for e in E], np.float32),
                       face_visible=np.array([e[3] for e in E]), face_area=np.array([e[4] for e in E], np.float32),
                       part_color=ts.part_color, frame=-1, owner=np.array([e[0] for e in E], np.int64),

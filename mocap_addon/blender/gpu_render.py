@@ -31,7 +31,7 @@ from ..errors import MocapError
 from ..rig import PARTS
 from ..mesh_lod import cluster_faces
 from ..skeleton import forward_kinematics, rest_matrices, skin, skinning_matrices
-from ..texture import learn_textures
+from ..texture import learn_textures, px_per_m
 from . import gpu_shaders
 from .gpu_util import buffer_to_numpy, float_texture, init_gpu, matrix_to_gpu, view_projection
 
@@ -343,9 +343,8 @@ class GPUPartRenderer:
             self._rebuild_vbos()
 
     def _px_per_m(self, cam):
-        """Pixels per metre at the subject in ``cam``: focal over the rest mesh centre's depth."""
-        z = float(cam.R[2] @ self.rig.verts.mean(axis=0) + cam.t[2])
-        return cam.focal / max(z, 1e-3)
+        """Pixels per metre at the subject in ``cam`` (at the rest mesh's centre)."""
+        return px_per_m(cam, self.rig.verts.mean(axis=0))
 
     def _detail_sigmas(self, textures):
         """Per anchor image, the detail term's high-pass sigma in pixels: from the set's
