@@ -69,7 +69,8 @@ def main(argv=None):
         cams, still_cams = list(fx["video"]), list(fx["stills"])
     R = GPUPartRenderer(rig, cams, rigid=True, occlusion_penalty=OCCLUSION_PENALTY)
     L = TextureLearner(cams, R.faces, rig.vertex_parts(), every=1)
-    opt = T.TrackOptions(**{k: v for k, v in (("anchor_detail", args.detail), ("stills", args.stills)) if v is not None})
+    given = (("anchor_detail", args.detail), ("stills", args.stills))
+    opt = T.TrackOptions(**{k: v for k, v in given if v is not None})
     arms = {s: ArmDofs(rig, s, opt.dofs) for s in "lr"}
 
     def frame(f):
@@ -79,7 +80,9 @@ def main(argv=None):
     im1 = frame(1)
     R.set_frame(im1)
     L.update(1, skin(rig, truth[0], rigid=True), im1, force=True)
-    stills = None if opt.stills == "off" else match_colours(bench.stills_texture(rig, R, still_cams, fx), L.textures)
+    stills = None
+    if opt.stills != "off":
+        stills = match_colours(bench.stills_texture(rig, R, still_cams, fx), L.textures)
     bank = T._anchor_bank(L, opt, arms, stills)
     bank.update(L.textures)
     anchor = bank.texture_set()
@@ -98,24 +101,33 @@ def main(argv=None):
             parts = [T._part_id(f"forearm_{s}"), T._part_id(f"hand_{s}")]
             E = {}
             for name, tex in (("learned", None), ("anchor", anchor)):
-                R.set_anchor(tex, 1.0 if tex is not None else 0.0, detail=opt.anchor_detail if tex is not None else 0.0)
+                if tex is None:
+                    R.set_anchor(None, 0.0)
+                else:
+                    R.set_anchor(tex, 1.0, detail=opt.anchor_detail)
                 R.begin_part(a.fore, truth[f - 1], mask_parts=parts)
                 E[name] = np.asarray(R.evaluate(a.apply(truth[f - 1], a.clip(P))).E)
                 R.end_part()
             tri = np.isin(R.face_label, parts) & (R.face_lod == 0)
             fb = [float(np.mean(src[v][vis[v] & tri] < 0)) for v in range(len(cams)) if (vis[v] & tri).any()]
-            rows.append([E["learned"][i0], E["learned"][i10].mean() - E["learned"][i0], abs(offs_deg[np.argmin(E["learned"])]),
-                         E["anchor"][i0], E["anchor"][i10].mean() - E["anchor"][i0], abs(offs_deg[np.argmin(E["anchor"])]),
-                         np.mean(fb) if fb else np.nan])
-            print(f"frame {f:3d} {s}: learned " + " ".join(f"{e:5.1f}" for e in E["learned"] - E["learned"][i0])
-                  + f" (at truth {E['learned'][i0]:.1f}) | anchor " + " ".join(f"{e:5.1f}" for e in E["anchor"] - E["anchor"][i0])
-                  + f" (at truth {E['anchor'][i0]:.1f}; no anchor texture on {100 * rows[-1][6]:.0f} % of the seen triangles)",
-                  flush=True)
+            shape = []
+            for name in ("learned", "anchor"):   # value at the truth, rise at +-10 deg, |offset of the minimum|
+                e = E[name]
+                shape += [e[i0], e[i10].mean() - e[i0], abs(offs_deg[np.argmin(e)])]
+            rows.append(shape + [np.mean(fb) if fb else np.nan])
+
+            def rises(e):
+                return " ".join(f"{x:5.1f}" for x in e - e[i0])
+
+            print(f"frame {f:3d} {s}: learned {rises(E['learned'])} (at truth {E['learned'][i0]:.1f}) | anchor "
+                  f"{rises(E['anchor'])} (at truth {E['anchor'][i0]:.1f}; no anchor texture on "
+                  f"{100 * rows[-1][6]:.0f} % of the seen triangles)", flush=True)
     S = np.array(rows)
-    print(f"\n{len(S)} arm-frames: learned at the previous true pose: {S[:, 0].mean():.1f} at the truth, rise at +-10 deg "
-          f"{S[:, 1].mean():.2f}, |minimum offset| {S[:, 2].mean():.1f} deg")
+    print(f"\n{len(S)} arm-frames: learned at the previous true pose: {S[:, 0].mean():.1f} at the truth, rise at "
+          f"+-10 deg {S[:, 1].mean():.2f}, |minimum offset| {S[:, 2].mean():.1f} deg")
     print(f"  anchor: {S[:, 3].mean():.1f} at the truth, rise at +-10 deg {S[:, 4].mean():.2f}, |minimum offset| "
-          f"{S[:, 5].mean():.1f} deg; no anchor texture on {100 * np.nanmean(S[:, 6]):.0f} % of the forearm + hand triangles seen")
+          f"{S[:, 5].mean():.1f} deg; no anchor texture on {100 * np.nanmean(S[:, 6]):.0f} % of the forearm + hand "
+          f"triangles seen")
     return 0
 
 

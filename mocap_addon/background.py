@@ -12,7 +12,7 @@ back onto the subject's silhouette.
 Pixels the puppet has always covered (the static torso) stay unknown and cost nothing; where a
 background object moves or the light changes, the pixel stops matching and costs nothing until the
 plate has followed it (``rate``). The known risk: once the tracked arm is further from the real one
-than ``margin_px``, the real arm is learned as background and the error is held (README, tracking).
+than ``margin_px``, the real arm is learned as background and the error is held (bench/TRACKING.md).
 """
 from __future__ import annotations
 

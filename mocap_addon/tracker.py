@@ -44,36 +44,36 @@ DEFAULT_ANCHOR = 0.6
 keyframes alone 0.3 was best (bench/tracker.py, 4 seeds: higher weights trusted keyframes learned at
 drifted poses); with the capture stills' texture first in the anchor and the detail term
 (:data:`DEFAULT_STILLS`, :data:`DEFAULT_ANCHOR_DETAIL`) the anchor is drift-free and 0.6 is the
-default (README)."""
+default (bench/TRACKING.md)."""
 
 DEFAULT_STILLS = "first"
 """Default use of the capture stills' texture in the anchor (``TrackOptions.stills``): first, before
-the video's keyframes (bench/tracker.py, README)."""
+the video's keyframes (bench/tracker.py, bench/TRACKING.md)."""
 
 DEFAULT_ANCHOR_DETAIL = 0.5
-"""Default weight of the anchor's detail term (``TrackOptions.anchor_detail``; README)."""
+"""Default weight of the anchor's detail term (``TrackOptions.anchor_detail``; bench/TRACKING.md)."""
 
 DEFAULT_ALT_STARTS = (0.0, 0.5, 1.5)
 """Default other starts of each part search (``TrackOptions.alt_starts``): the last pose, half and one
 and a half times the predicted change (bench/tracker.py, 8 seeds: sum of the six mean errors 53.0
-against 59.6 with (0, 0.5) and 81.8 without; README)."""
+against 59.6 with (0, 0.5) and 81.8 without; bench/TRACKING.md)."""
 
 DEFAULT_TWIST_IN_FOREARM = True
 DEFAULT_SMOOTH = 1.0
-"""Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: README)."""
+"""Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: bench/TRACKING.md)."""
 
 
 DEFAULT_REGION = 0.0
 """Default weight of the region term (``TrackOptions.region``): off. On bench/tracker.py (8 annealing
 seeds, occlusion penalty 10) 0.1 lowered the sum of the six mean errors from 93.9 to 83.8 deg, but on
-the 160x120 clip of tests/blender/test_track_gpu.py it lost the right arm in 2 of 4 seeds (README)."""
+the 160x120 clip of tests/blender/test_track_gpu.py it lost the right arm in 2 of 4 seeds (bench/TRACKING.md)."""
 
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
 """Default cap on the anchor's texture sets (``TrackOptions.anchor_keyframes``): on bench/tracker.py (4
 annealing seeds) growing the anchor this way, gated on a steady fit, lowered the sum of the six mean
 errors (elbow, swing, twist of both arms) from 105.6 to 91.1 deg against the first frame's texture alone
-(README)."""
+(bench/TRACKING.md)."""
 
 
 STILLS_MODES = ("fallback", "first", "off")
@@ -136,7 +136,7 @@ class TrackOptions:
         much for every searched-part pixel that looks like that background, against the drift of
         textures re-learned at the tracked pose. 0 = off (the thesis's criterion, the default): on
         bench/tracker.py (4 seeds) 40 halved the left arm's errors, but on the 160x120 clip of
-        tests/blender/test_track_gpu.py it lost the right arm (README). Used when the renderer has
+        tests/blender/test_track_gpu.py it lost the right arm (bench/TRACKING.md). Used when the renderer has
         ``set_background`` and ``depth_maps`` (the GPU renderer).
     anchor : float in 0..1, beyond the thesis: weight of a fixed *anchor* texture, the first frame's
         (learned at the pre-positioned pose) plus its keyframes (``anchor_keyframes``), in the

@@ -315,7 +315,7 @@ texture). With the anchor keyframes, 8 annealing seeds of bench/tracker.py gave 
 errors of 107.2 / 93.9 / 102.4 / 75.4 / 92.9 / 89.5 deg at 4 / 10 / 15 / 20 / 25 / 30 (a noisy
 curve: the tracker is chaotic), and the 160x120 clip of
 tests/blender/test_track_gpu.py a mean right elbow error over 4 seeds of 3.30 / 3.01 / 4.42 deg at
-10 / 20 / 30 (README)."""
+10 / 20 / 30 (bench/TRACKING.md)."""
 
 
 def make_renderer(inputs: TrackInputs):

@@ -112,7 +112,7 @@ def test_twist_in_forearm_searches_the_shoulder_twist_with_the_forearm(setup, sa
     o = TrackOptions.from_dict({"twist_in_forearm": True})
     from mocap_addon.tracker import _stages
     assert dict(_stages(o))["forearm"] == (2, 3, 4) and dict(_stages(TrackOptions(twist_in_forearm=False)))["forearm"] == (3, 4)
-    assert TrackOptions().twist_in_forearm      # the default (README)
+    assert TrackOptions().twist_in_forearm      # the default (bench/TRACKING.md)
     r = MockRenderer(sample_rig, cams, poses)
     opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=120, seed=1), twist_in_forearm=True,
                        torso_check=False, arms=("l",))
