@@ -14,12 +14,16 @@ textures:
 It prints, per frame and arm, the rise of each criterion above its value at the truth for every
 offset, and the share of the forearm + hand triangles each tracking camera sees at the true pose that
 the anchor has no texture for (it falls back to the part's flat colour there). Summary: mean value at
-the truth, mean rise at +-10 deg (the curvature that pins the twist), mean |offset of the minimum|
-(the bias), and the anchor's mean fallback share.
+the truth, mean rise at +-10 deg (the curvature that pins the twist), mean offset of the minimum
+(signed, and its mean size: the bias), and the anchor's mean fallback share. With ``--drift D`` the fresh texture is learned with
+the forearm twists D degrees off, as drift leaves it, and ``--mix W`` scores the tracker's mixed
+criterion (the anchor at weight W) instead of the anchor alone: where its minimum falls between the
+truth and D says how much of the drift one frame's search undoes.
 
     .venv/bin/python bench/criterion_shape.py                 # frames 10, 18, ..., 114 of 120
     .venv/bin/python bench/criterion_shape.py --every 4 --offsets -20,-10,0,10,20
     .venv/bin/python bench/criterion_shape.py --detail 0 --stills off --true-cameras   # what changes it
+    .venv/bin/python bench/criterion_shape.py --drift 20 --mix 0.6 --offsets -10,-5,0,5,10,15,20,25,30
 """
 from __future__ import annotations
 
@@ -41,6 +45,11 @@ def main(argv=None):
     ap.add_argument("--detail", type=float, default=None, help="the anchor's detail weight (default: the tracker's)")
     ap.add_argument("--stills", default=None, choices=("first", "off"),
                     help="the anchor's use of the capture stills (default: the tracker's)")
+    ap.add_argument("--drift", type=float, default=0.0,
+                    help="learn the fresh texture with both forearm twists this many degrees off (as drift leaves it)")
+    ap.add_argument("--mix", type=float, default=None,
+                    help="second row: the tracker's mixed criterion, the anchor at this weight with the fresh texture "
+                         "(default: the anchor alone)")
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: the TRUE still and video cameras instead of the calibrated ones")
     args = ap.parse_args(argv)
@@ -87,10 +96,18 @@ def main(argv=None):
     bank.update(L.textures)
     anchor = bank.texture_set()
     src = [anchor.sources(v) for v in range(len(cams))]
-    print(f"criterion (forearm + hand) minus its value at the true pose, forearm twist offsets {offs_deg.tolist()} deg")
+    second = "anchor" if args.mix is None else f"mixed {args.mix:g}"
+    print(f"criterion (forearm + hand) minus its value at the true pose, forearm twist offsets {offs_deg.tolist()} "
+          f"deg; fresh texture learned {args.drift:g} deg off in twist; second row: {second}")
     rows = []
     for f in range(args.first, len(truth) + 1, args.every):
-        L.update(f - 1, skin(rig, truth[f - 2], rigid=True), frame(f - 1), force=True)
+        learned_at = truth[f - 2]
+        if args.drift:
+            for a in arms.values():
+                q = a.clip(a.params_from_pose(learned_at))
+                q[4] += np.radians(args.drift)
+                learned_at = a.apply(learned_at, a.clip(q)[None])[0]
+        L.update(f - 1, skin(rig, learned_at, rigid=True), frame(f - 1), force=True)
         R.set_textures(L.textures)
         R.set_frame(frame(f))
         vis = L.textures.face_visible   # at frame f - 1's true pose: close enough for the coverage share
@@ -104,29 +121,33 @@ def main(argv=None):
                 if tex is None:
                     R.set_anchor(None, 0.0)
                 else:
-                    R.set_anchor(tex, 1.0, detail=opt.anchor_detail)
+                    R.set_anchor(tex, 1.0 if args.mix is None else args.mix, detail=opt.anchor_detail)
                 R.begin_part(a.fore, truth[f - 1], mask_parts=parts)
                 E[name] = np.asarray(R.evaluate(a.apply(truth[f - 1], a.clip(P))).E)
                 R.end_part()
             tri = np.isin(R.face_label, parts) & (R.face_lod == 0)
             fb = [float(np.mean(src[v][vis[v] & tri] < 0)) for v in range(len(cams)) if (vis[v] & tri).any()]
             shape = []
-            for name in ("learned", "anchor"):   # value at the truth, rise at +-10 deg, |offset of the minimum|
+            for name in ("learned", "anchor"):   # value at the truth, rise at +-10 deg, offset of the minimum
                 e = E[name]
-                shape += [e[i0], e[i10].mean() - e[i0], abs(offs_deg[np.argmin(e)])]
+                shape += [e[i0], e[i10].mean() - e[i0], offs_deg[np.argmin(e)]]
             rows.append(shape + [np.mean(fb) if fb else np.nan])
 
             def rises(e):
                 return " ".join(f"{x:5.1f}" for x in e - e[i0])
 
-            print(f"frame {f:3d} {s}: learned {rises(E['learned'])} (at truth {E['learned'][i0]:.1f}) | anchor "
+            print(f"frame {f:3d} {s}: learned {rises(E['learned'])} (at truth {E['learned'][i0]:.1f}) | {second} "
                   f"{rises(E['anchor'])} (at truth {E['anchor'][i0]:.1f}; no anchor texture on "
                   f"{100 * rows[-1][6]:.0f} % of the seen triangles)", flush=True)
     S = np.array(rows)
-    print(f"\n{len(S)} arm-frames: learned at the previous true pose: {S[:, 0].mean():.1f} at the truth, rise at "
-          f"+-10 deg {S[:, 1].mean():.2f}, |minimum offset| {S[:, 2].mean():.1f} deg")
-    print(f"  anchor: {S[:, 3].mean():.1f} at the truth, rise at +-10 deg {S[:, 4].mean():.2f}, |minimum offset| "
-          f"{S[:, 5].mean():.1f} deg; no anchor texture on {100 * np.nanmean(S[:, 6]):.0f} % of the forearm + hand "
+
+    def summary(k):
+        return (f"{S[:, k].mean():.1f} at the truth, rise at +-10 deg {S[:, k + 1].mean():.2f}, minimum "
+                f"{S[:, k + 2].mean():+.1f} deg from the truth on average (|.| {np.abs(S[:, k + 2]).mean():.1f})")
+
+    print(f"\n{len(S)} arm-frames: fresh texture (learned at the previous true pose"
+          f"{f' {args.drift:g} deg off' if args.drift else ''}): {summary(0)}")
+    print(f"  {second}: {summary(3)}; no anchor texture on {100 * np.nanmean(S[:, 6]):.0f} % of the forearm + hand "
           f"triangles seen")
     return 0
 
