@@ -65,8 +65,8 @@ def main(argv=None):
     from mocap_addon.texture import TextureLearner, match_colours
 
     offs_deg = np.array([float(x) for x in args.offsets.split(",")])
-    if 0.0 not in offs_deg or args.first < 2 or args.every < 1:
-        ap.error("--offsets must contain 0, --first must be >= 2 and --every >= 1")
+    if 0.0 not in offs_deg or not np.any(np.abs(offs_deg) == 10) or args.first < 2 or args.every < 1:
+        ap.error("--offsets must contain 0 and 10 or -10, --first must be >= 2 and --every >= 1")
     offs = np.radians(offs_deg)
     i0, i10 = int(np.flatnonzero(offs_deg == 0)[0]), np.flatnonzero(np.abs(offs_deg) == 10)
     fx = footage(n_frames=120, size=(640, 480), samples=6, need=120, log=print)
@@ -100,6 +100,10 @@ def main(argv=None):
     print(f"criterion (forearm + hand) minus its value at the true pose, forearm twist offsets {offs_deg.tolist()} "
           f"deg; fresh texture learned {args.drift:g} deg off in twist; second row: {second}")
     rows = []
+
+    def rises(e):
+        return " ".join(f"{x:5.1f}" for x in e - e[i0])
+
     for f in range(args.first, len(truth) + 1, args.every):
         learned_at = truth[f - 2]
         if args.drift:
@@ -132,11 +136,7 @@ def main(argv=None):
                 e = E[name]
                 shape += [e[i0], e[i10].mean() - e[i0], offs_deg[np.argmin(e)]]
             rows.append(shape + [np.mean(fb) if fb else np.nan])
-
-            def rises(e):
-                return " ".join(f"{x:5.1f}" for x in e - e[i0])
-
-            print(f"frame {f:3d} {s}: learned {rises(E['learned'])} (at truth {E['learned'][i0]:.1f}) | {second} "
+            print(f"frame {f:3d} {s}: fresh {rises(E['learned'])} (at truth {E['learned'][i0]:.1f}) | {second} "
                   f"{rises(E['anchor'])} (at truth {E['anchor'][i0]:.1f}; no anchor texture on "
                   f"{100 * rows[-1][6]:.0f} % of the seen triangles)", flush=True)
     S = np.array(rows)
