@@ -62,7 +62,7 @@ def main(argv=None):
     from mocap_addon.blender.track_io import OCCLUSION_PENALTY
     from mocap_addon.joints import ArmDofs
     from mocap_addon.skeleton import skin
-    from mocap_addon.texture import TextureLearner, match_colours
+    from mocap_addon.texture import TextureLearner
 
     offs_deg = np.array([float(x) for x in args.offsets.split(",")])
     if 0.0 not in offs_deg or not np.any(np.abs(offs_deg) == 10) or args.first < 2 or args.every < 1:
@@ -89,12 +89,8 @@ def main(argv=None):
     im1 = frame(1)
     R.set_frame(im1)
     L.update(1, skin(rig, truth[0], rigid=True), im1, force=True)
-    stills = None
-    if opt.stills != "off":
-        stills = match_colours(bench.stills_texture(rig, R, still_cams, fx), L.textures)
-    bank = T._anchor_bank(L, opt, arms, stills)
-    bank.update(L.textures)
-    anchor = bank.texture_set()
+    stills = bench.stills_texture(rig, R, still_cams, fx) if opt.stills != "off" else None
+    anchor = T._anchor_bank(L, opt, arms, stills).texture_set()
     src = [anchor.sources(v) for v in range(len(cams))]
     second = "anchor" if args.mix is None else f"mixed {args.mix:g}"
     print(f"criterion (forearm + hand) minus its value at the true pose, forearm twist offsets {offs_deg.tolist()} "

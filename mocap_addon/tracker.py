@@ -345,12 +345,18 @@ def arm_interest(faces, vertex_parts, arms):
 
 
 def _anchor_bank(learner, opt, arms, stills=None):
-    """The :class:`AnchorBank` of a take: keyframes count the tracked arms' triangles; ``stills`` (a
-    :func:`~mocap_addon.texture.still_textures` set) is held as ``opt.stills`` says."""
+    """The :class:`AnchorBank` of a take, holding the first frame's texture set (``learner.textures``):
+    keyframes count the tracked arms' triangles; ``stills`` (a
+    :func:`~mocap_addon.texture.still_textures` set) is held as ``opt.stills`` says, its colours
+    matched to the first frame's when :data:`COLOUR_MATCH`."""
     faces = learner.faces
     interest = None if learner.vertex_parts is None else arm_interest(faces, learner.vertex_parts, arms)
     base = stills if opt.stills != "off" else None
-    return AnchorBank(faces, opt.anchor_keyframes, interest=interest, base=base, base_first=opt.stills == "first")
+    if base is not None and COLOUR_MATCH:
+        base = match_colours(base, learner.textures)
+    bank = AnchorBank(faces, opt.anchor_keyframes, interest=interest, base=base, base_first=opt.stills == "first")
+    bank.update(learner.textures)
+    return bank
 
 
 def _set_anchor(renderer, bank, opt):
@@ -499,11 +505,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                                 depth=depth)
                 renderer.set_textures(textures.textures)
                 if opt.anchor > 0 and hasattr(renderer, "set_anchor"):
-                    st = still_textures
-                    if st is not None and opt.stills != "off" and COLOUR_MATCH:
-                        st = match_colours(st, textures.textures)
-                    bank = _anchor_bank(textures, opt, arms, st)
-                    bank.update(textures.textures)
+                    bank = _anchor_bank(textures, opt, arms, still_textures)
                     _set_anchor(renderer, bank, opt)
             if plates is not None:
                 plates.update(images, depth)
