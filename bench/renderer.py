@@ -53,6 +53,8 @@ def main(argv=None):
     ap.add_argument("--population", type=int, default=256, help="hypotheses cycled through")
     ap.add_argument("--cycles", action="store_true", help="Cycles-rendered textures and frames")
     ap.add_argument("--lod-cell", type=float, default=0.01, help="renderer LOD cell (m); 0 = full mesh")
+    ap.add_argument("--lod-px", type=float, default=None,
+                    help="simplify the mesh to this RMS deviation in pixels instead of clustering (0 = full mesh)")
     ap.add_argument("--occluder-cell", type=float, default=0.0, help="moving occluders' LOD cell (m); 0 = image LOD")
     args = ap.parse_args(argv)
 
@@ -78,7 +80,8 @@ def main(argv=None):
     true[fa[0]] = axis_angle([1, 0, 0], np.radians(30))
 
     t0 = time.perf_counter()
-    r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=args.lod_cell, occluder_cell=args.occluder_cell)
+    r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=args.lod_cell, lod_px=args.lod_px,
+                        occluder_cell=args.occluder_cell)
     if args.cycles:
         import tempfile
 
@@ -129,8 +132,11 @@ def main(argv=None):
     px = np.max(np.abs(fast.visible - ref.visible) / np.maximum(ref.visible, 1))
 
     p = r._part
+    lod_text = (f"lod_cell {args.lod_cell} m" if args.lod_px is None else
+                f"lod_px {args.lod_px}: simplified to {r.lod_tol * 1000:.2f} mm RMS")
+    lod_text += f", occluders {args.occluder_cell} m"
     print(f"renderer bench — GPU: {r.renderer_name}")
-    print(f"scene: sample body {len(rig.verts)} verts, {r.n_faces} triangles rendered (lod_cell {args.lod_cell} m, occluders {args.occluder_cell} m), "
+    print(f"scene: sample body {len(rig.verts)} verts, {r.n_faces} triangles rendered ({lod_text}), "
           f"2 views {size[0]}x{size[1]}, {'Cycles' if args.cycles else 'noise'} textures; part upper_arm_l: "
           f"{p['n_moving_faces']} moving / {p['n_static_faces']} static triangles; "
           f"ROIs {[v['roi'] for v in p['views']]}")

@@ -29,7 +29,7 @@ import numpy as np
 from ..criterion import DEFAULT_OCCLUSION_PENALTY, EvalResult, batched_skinning, combine, subtree
 from ..errors import MocapError
 from ..rig import PARTS
-from ..mesh_lod import cluster_faces
+from ..mesh_lod import cluster_faces, rigid_groups, simplify_faces
 from ..skeleton import forward_kinematics, rest_matrices, skin, skinning_matrices
 from ..texture import learn_textures, px_per_m
 from . import gpu_shaders
@@ -45,6 +45,27 @@ reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 M
 BACKGROUND_MATCH = (6.0, 20.0)
 """(lo, hi) colour distance to a background plate (0..255, mean over RGB) for a full / no match."""
 _BG_OFF = (0.0, 0.0, 1.0)  # the shader's bgparams.xyz with the background term off
+
+
+LOD_MAX_M = 0.01
+"""Upper bound of the simplification tolerance in metres, whatever the views' resolution."""
+_LOD_CACHE = {}
+
+
+def _simplified(rig, groups, tol):
+    """``simplify_faces`` of the rig's mesh, cached per (mesh, groups, tolerance) for the process."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    for a in (rig.verts, rig.faces, groups):
+        h.update(np.ascontiguousarray(a).tobytes())
+    key = (h.hexdigest(), round(float(tol), 7))
+    f = _LOD_CACHE.get(key)
+    if f is None:
+        if len(_LOD_CACHE) > 8:
+            _LOD_CACHE.clear()
+        f = _LOD_CACHE[key] = simplify_faces(rig.verts, rig.faces, groups, tol)
+    return f
 
 
 DETAIL_SIGMA_M = 0.0135
@@ -159,7 +180,15 @@ class GPUPartRenderer:
         Vertex-clustering cell (metres) of the rendered triangles (``mesh_lod.cluster_faces``), per
         vertex when an array (e.g. coarser on the hands); 0 renders ``rig.faces`` unchanged. 0.01
         leaves arms and torso almost intact and thins the sub-pixel finger triangles that dominate
-        the arm's cost (3,190 -> 739 hand triangles on the sample rig).
+        the arm's cost (3,190 -> 739 hand triangles on the sample rig), but moves the hand's surface
+        by up to 5.3 mm.
+    lod_px : float or None
+        If given, the mesh is simplified instead (``mesh_lod.simplify_faces``: half-edge collapses
+        over the original vertices, within rigid groups) to an RMS surface deviation of ``lod_px``
+        pixels of the sharpest view at the subject (at most ``LOD_MAX_M``); 0 renders ``rig.faces``
+        unchanged. Not the default: at 0.3 px (1.5 mm on bench/renderer.py's views, the upper-arm
+        search's moving triangles 1,746 -> 1,027, the arm chain within 2.5 mm of the mesh) the bench
+        evaluates ~30 % more hypotheses per second, but bench/tracker.py tracked worse with it (README).
     occluder_cell : float
         Optional coarser cell for the moving triangles that occlude but are not scored during a part
         search (the forearm and hand while the upper arm is searched). Default 0: they are rendered at
@@ -179,7 +208,8 @@ class GPUPartRenderer:
     """
 
     def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
-                 near=0.05, far=50.0, lod_cell=0.01, occluder_cell=0.0, cull_back=True, mipmaps=False):
+                 near=0.05, far=50.0, lod_cell=0.01, lod_px=None, occluder_cell=0.0, cull_back=True,
+                 mipmaps=False):
         import gpu
 
         self.renderer_name = init_gpu()
@@ -192,12 +222,25 @@ class GPUPartRenderer:
         self.mipmaps = bool(mipmaps)
         self._atlas_image = None
         vparts = rig.vertex_parts()
-        fine = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
+        self.lod_tol = 0.0
+        """RMS deviation (metres) of the simplified triangles (``lod_px``; 0 otherwise)."""
+        if lod_px is None:
+            fine = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
+            finest = max(np.max(lod_cell), 0.0)
+        else:
+            moved = [b for role, names in rig.roles.items() if names for b in rig.role_bones(role)]
+            moved = moved or range(rig.n_bones)
+            groups = rigid_groups(rig.dominant_bone(), rig.bone_parents, moved, vparts)
+            m_per_px = 1.0 / max(px_per_m(c, rig.verts.mean(axis=0)) for c in self.cameras)
+            self.lod_tol = min(max(float(lod_px), 0.0) * m_per_px, LOD_MAX_M)
+            fine = _simplified(rig, groups, self.lod_tol)
+            finest = 0.0
         coarse = (cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), occluder_cell, vparts)
-                  if occluder_cell > max(np.max(lod_cell), 0.0) else np.zeros((0, 3), np.int64))
+                  if occluder_cell > finest else np.zeros((0, 3), np.int64))
         self.faces = np.concatenate([fine, coarse])
-        """(F, 3) int64 triangles the renderer knows: ``rig.faces`` decimated at ``lod_cell`` (the image),
-        then at ``occluder_cell`` (moving occluders during a part search); learn textures on these."""
+        """(F, 3) int64 triangles the renderer knows: ``rig.faces`` decimated at ``lod_cell`` or
+        ``lod_px`` (the image), then at ``occluder_cell`` (moving occluders during a part search);
+        learn textures on these."""
         self.face_lod = np.r_[np.zeros(len(fine), np.int8), np.ones(len(coarse), np.int8)]
         self._fine = np.flatnonzero(self.face_lod == 0)
         self.n_faces = len(self.faces)

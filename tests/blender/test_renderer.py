@@ -505,3 +505,34 @@ def test_region_term_compares_part_pixels_with_the_part_colour(rig):
                                                                abs=0.05)
     with pytest.raises(Exception, match="region weight"):
         r.set_region(1.5)
+
+
+def test_simplified_lod_keeps_the_silhouettes_and_evaluates_like_the_full_mesh(rig):
+    """``lod_px`` (quadric simplification) renders each arm part's label silhouette within a sliver of
+    the full mesh's, with far fewer triangles, and batched == single evaluations on it."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (320, 240)
+    cams = _front_pair(size)
+    pose = _arm_forward(rig, identity_pose(rig), "L")
+    full = GPUPartRenderer(rig, cams, rigid=True, lod_cell=0.0)
+    lod = GPUPartRenderer(rig, cams, rigid=True, lod_px=0.3)
+    assert 0.0 < lod.lod_tol <= 0.01 and lod.n_faces < 0.5 * full.n_faces
+    for v in range(len(cams)):
+        lab_f, lab_s = full.render(pose, v)[1], lod.render(pose, v)[1]
+        for p in ("upper_arm_l", "forearm_l", "hand_l"):
+            a, b = lab_f == PARTS.index(p) + 1, lab_s == PARTS.index(p) + 1
+            assert a.sum() > 50
+            assert np.count_nonzero(a & b) / np.count_nonzero(a | b) > 0.93, (p, v)   # 1 cm: 0.86 on the hand
+    rng = np.random.default_rng(5)
+    lod.learn_textures(_noise_images(rng, cams), pose)
+    lod.set_frame({c.name: lod.render(pose, v)[0] for v, c in enumerate(cams)})
+    fb = rig.role_bones("forearm_l")
+    lod.begin_part(fb, pose)
+    P = np.repeat(pose[None], 6, 0)
+    for k in range(1, 6):
+        P[k, fb[0]] = pose[fb[0]] @ axis_angle([1, 0, 0], np.radians(6 * k))
+    batched = lod.evaluate(P)
+    single = np.array([lod.evaluate(P[k]).E[0] for k in range(6)])
+    assert np.allclose(batched.E, single, atol=1e-3)
+    assert np.argmin(batched.E) == 0          # the frame's own pose scores best
