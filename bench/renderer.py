@@ -18,7 +18,10 @@ Printed, all measured in this run on the same machine and GPU:
 * batched: ``evaluate`` of ``--batch`` hypotheses per call (one pass);
 
 as evaluations per second and as ratios to the thesis-faithful path, plus the thesis's published
-180/s (GeForce 6600) for reference. Runs unchanged on an NVIDIA EGL machine.
+180/s (GeForce 6600) for reference. Runs unchanged on an NVIDIA EGL machine. On llvmpipe the
+rasteriser threads are what ``init_gpu`` configures (``LP_NUM_THREADS=0`` unless the environment
+sets it; ``gpu_util.LLVMPIPE_THREADS``): single evaluations are faster without threads, batched
+passes with them.
 """
 from __future__ import annotations
 
@@ -141,7 +144,9 @@ def main(argv=None):
           f"{p['n_moving_faces']} moving / {p['n_static_faces']} static triangles; "
           f"ROIs {[v['roi'] for v in p['views']]}")
     print(f"setup {setup_s:.2f} s, begin_part (static body render) {begin_ms:.1f} ms")
-    print(f"machine load average (1 min) during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"machine load average (1 min) during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
+          f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', '(unset)')} (init_gpu's default 0: llvmpipe "
+          f"rasterises on this thread; run with LP_NUM_THREADS=2 for rasteriser threads)")
     print(f"{'path':<36}{'eval/s':>10}{'x faithful':>12}{'CPU ms/eval':>13}")
     for name, (v, c) in (("thesis-faithful (full frame, CPU E)", faithful),
                          ("single (part only, GPU reduce)", single),

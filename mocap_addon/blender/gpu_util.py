@@ -2,7 +2,8 @@
 
 * :func:`init_gpu` makes Blender's ``gpu`` module usable in background mode (``blender -b`` and the
   ``bpy`` module), where it refuses to draw until a GPU context exists: rendering one tiny Workbench
-  frame creates it (on a machine without a GPU, Mesa's llvmpipe through EGL). Idempotent.
+  frame creates it (on a machine without a GPU, Mesa's llvmpipe through EGL). Idempotent. Unless
+  the environment sets it, it sets ``LP_NUM_THREADS=0`` first (:data:`LLVMPIPE_THREADS`).
 * :func:`buffer_to_numpy` converts a ``gpu.types.Buffer`` to a C-ordered numpy array. ``np.asarray``
   of a multi-dimensional Buffer exposes C-ordered data with *Fortran* strides, i.e. a silently
   transposed view; this helper undoes that.
@@ -14,6 +15,15 @@ from __future__ import annotations
 import numpy as np
 
 _READY = False
+
+LLVMPIPE_THREADS = "0"
+"""``LP_NUM_THREADS`` that :func:`init_gpu` sets in background mode when the environment has none: 0
+makes llvmpipe rasterise on the calling thread. The tracker's passes are small and many (a part
+search is mostly one hypothesis per pass), and handing each to rasteriser threads and waiting for
+them cost more than the threads gave on the 2-core machine the figures come from: bench/tracker.py
+seed 2, identical results, 0.68 against 0.91 s/frame; ``make demo``'s tracking 0.59 against 0.76
+s/frame; bench/renderer.py 700.7 against 468.1 single but 854.6 against 1134.3 batched evaluations/s
+(README). Ignored by GPU drivers; set ``LP_NUM_THREADS`` yourself to choose otherwise."""
 
 
 def _offscreen_works() -> bool:
@@ -46,6 +56,9 @@ def init_gpu() -> str:
     if _READY or _offscreen_works():
         _READY = True
         return gpu.platform.renderer_get()
+    import os
+
+    os.environ.setdefault("LP_NUM_THREADS", LLVMPIPE_THREADS)   # read when Mesa's screen is created, below
     scene = bpy.data.scenes.new("mocap_gpu_init")
     cam_data = bpy.data.cameras.new("mocap_gpu_init")
     cam = bpy.data.objects.new("mocap_gpu_init", cam_data)
