@@ -6,11 +6,14 @@ meaningfully; on a CPU rasteriser (llvmpipe) the criterion's cost is nearly prop
 moving part's triangle count. Both functions return triangles over the *original* vertex array, so
 weights, texture coordinates and parts stay exact:
 
-* :func:`simplify_faces` (the renderer's default): quadric-error half-edge collapses (Garland &
-  Heckbert 1997) in vectorised rounds, bounded by an RMS surface deviation in metres, never across
-  rigid groups (bones that move apart while tracking) and never moving a group's border;
-* :func:`cluster_faces`: vertex clustering on a grid (one vertex kept per cell and dominant bone);
-  cruder (a cell of 1 cm moves the hand's surface by up to 5 mm), kept for comparison.
+* :func:`cluster_faces` (the renderer's default, ``lod_cell``): vertex clustering on a grid (one
+  vertex kept per cell and dominant bone); a cell of 1 cm thins the hand and moves its surface by up
+  to 5.3 mm;
+* :func:`simplify_faces` (``GPUPartRenderer(lod_px=...)``, optional): quadric-error half-edge
+  collapses (Garland & Heckbert 1997) in vectorised rounds, bounded by an RMS surface deviation in
+  metres, never across rigid groups (bones that move apart while tracking) and never moving a
+  group's border: fewer triangles for a closer surface (README, bench/TRACKING.md for why it is not
+  the default).
 """
 from __future__ import annotations
 
@@ -119,8 +122,7 @@ def simplify_faces(verts, faces, groups, tol, max_ratio=6.0, max_rounds=200, min
     takes, for each vertex, its cheapest allowed collapse and applies at once those whose source has
     no cheaper-ranked neighbouring source (their triangle fans are disjoint) and a target of its own.
     A collapse may not turn any triangle of the fan by more than ``acos(min_cos)`` or make it
-    degenerate; one that would is not tried again until
-    no other collapse is left.
+    degenerate; one that would is not tried again until no other collapse is left.
 
     Parameters
     ----------
