@@ -169,3 +169,26 @@ def test_half_pixel_error_is_caught(gpu_ready):
     ys, xs = np.nonzero(np.all(np.abs(img[..., :3] - rgba[:3]) < 1e-3, axis=2))
     uv = cam.project(((np.array(centre) - cam.t) @ cam.R)[None])[0]
     assert np.hypot(xs.mean() - uv[0], ys.mean() - uv[1]) > 0.3
+
+
+@pytest.mark.parametrize("given", [None, "2"])
+def test_init_sets_llvmpipe_threads_unless_given(given):
+    """Background init makes llvmpipe rasterise on the calling thread (``LP_NUM_THREADS=0``) before the
+    GPU context exists, and leaves a value the environment gives alone (fresh processes: the variable
+    is read once, when Mesa creates its screen)."""
+    import os
+    import subprocess
+    import sys
+
+    from mocap_addon.blender.gpu_util import LLVMPIPE_THREADS
+
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    if given is not None:
+        env["LP_NUM_THREADS"] = given
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    code = ("import os, bpy; from mocap_addon.blender.gpu_util import init_gpu; init_gpu(); "
+            "print('LP=' + os.environ.get('LP_NUM_THREADS', 'unset'))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert f"LP={LLVMPIPE_THREADS if given is None else given}" in out.stdout
