@@ -231,7 +231,7 @@ class GPUPartRenderer:
             moved = [b for role, names in rig.roles.items() if names for b in rig.role_bones(role)]
             moved = moved or range(rig.n_bones)
             groups = rigid_groups(rig.dominant_bone(), rig.bone_parents, moved, vparts)
-            m_per_px = 1.0 / max(px_per_m(c, rig.verts.mean(axis=0)) for c in self.cameras)
+            m_per_px = 1.0 / max(self._px_per_m(c) for c in self.cameras)
             self.lod_tol = min(max(float(lod_px), 0.0) * m_per_px, LOD_MAX_M)
             fine = _simplified(rig, groups, self.lod_tol)
             finest = 0.0
