@@ -50,6 +50,8 @@ def main(argv=None):
     ap.add_argument("--mix", type=float, default=None,
                     help="second row: the tracker's mixed criterion, the anchor at this weight with the fresh texture "
                          "(default: the anchor alone)")
+    ap.add_argument("--edges", type=float, default=0.0,
+                    help="the edge term at this weight in both rows (TrackOptions.edges; 0 = off)")
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: the TRUE still and video cameras instead of the calibrated ones")
     args = ap.parse_args(argv)
@@ -78,6 +80,7 @@ def main(argv=None):
         cams, still_cams = list(fx["video"]), list(fx["stills"])
     R = GPUPartRenderer(rig, cams, rigid=True, occlusion_penalty=OCCLUSION_PENALTY)
     L = TextureLearner(cams, R.faces, rig.vertex_parts(), every=1)
+    R.set_edges(args.edges)
     given = (("anchor_detail", args.detail), ("stills", args.stills))
     opt = T.TrackOptions(**{k: v for k, v in given if v is not None})
     arms = {s: ArmDofs(rig, s, opt.dofs) for s in "lr"}

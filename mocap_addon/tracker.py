@@ -68,6 +68,9 @@ DEFAULT_REGION = 0.0
 seeds, occlusion penalty 10) 0.1 lowered the sum of the six mean errors from 93.9 to 83.8 deg, but on
 the 160x120 clip of tests/blender/test_track_gpu.py it lost the right arm in 2 of 4 seeds (bench/TRACKING.md)."""
 
+DEFAULT_EDGES = 0.0
+"""Default weight of the edge term (``TrackOptions.edges``): off (experimental; bench/TRACKING.md)."""
+
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
 """Default cap on the anchor's texture sets (``TrackOptions.anchor_keyframes``): on bench/tracker.py (4
@@ -157,6 +160,10 @@ class TrackOptions:
         where the texture sits on the surface, so it keeps showing the part's outline against the
         background when the textures drift. Experimental; 0 = off (the thesis; the default,
         :data:`DEFAULT_REGION`). Used when the renderer has ``set_region`` (the GPU renderer).
+    edges : float >= 0, beyond the thesis: weight of the *edge* term: the criterion less this times the
+        mean real-image gradient across the searched part's outline (``GPUPartRenderer.set_edges``), a
+        cue from the pose alone that re-learned textures cannot drift. 0 = off (the thesis; the default,
+        :data:`DEFAULT_EDGES`). Used when the renderer has ``set_edges`` (the GPU renderer).
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -194,6 +201,7 @@ class TrackOptions:
     anchor: float = DEFAULT_ANCHOR
     anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
     region: float = DEFAULT_REGION
+    edges: float = DEFAULT_EDGES
     stills: str = DEFAULT_STILLS
     anchor_detail: float = DEFAULT_ANCHOR_DETAIL
     torso_warn_factor: float = 1.5
@@ -204,7 +212,7 @@ class TrackOptions:
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
                  "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
-                 "anchor_detail", "alt_starts", "torso_check", "torso_check_every", "polish_evals",
+                 "anchor_detail", "alt_starts", "edges", "torso_check", "torso_check_every", "polish_evals",
                  "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
@@ -216,7 +224,7 @@ class TrackOptions:
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
         for k, hi in (("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0), ("smooth", None),
-                      ("background", None)):
+                      ("background", None), ("edges", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_stills_mode(d.get("stills", DEFAULT_STILLS))
@@ -495,6 +503,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         plates = BackgroundPlates(renderer.cameras)
     if hasattr(renderer, "set_region"):
         renderer.set_region(opt.region)
+    if hasattr(renderer, "set_edges"):
+        renderer.set_edges(opt.edges)
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
         renderer.set_frame(images)

@@ -24,6 +24,8 @@ Projection: ``gpu_util.view_projection`` reproduces ``Camera.project`` (OpenCV p
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..criterion import DEFAULT_OCCLUSION_PENALTY, EvalResult, batched_skinning, combine, subtree
@@ -39,6 +41,8 @@ EMPTY_Z = 1e30
 ALIGN = 8
 BLOCK = 16
 PAD = 2
+EDGE_SIGMA_PX = 0.8
+"""Gaussian smoothing (pixels) of the grey frame before its gradient is taken for the edge term."""
 DIRECT_READ_PX = 256 * 256
 """Passes up to this many framebuffer pixels are read back whole and summed on the CPU (no GPU
 reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
@@ -264,6 +268,8 @@ class GPUPartRenderer:
         self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
         self.anchor_detail = 0.0
         self.region_weight = 0.0
+        self.edge_weight = 0.0
+        self._frame_grad = None
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
@@ -410,6 +416,70 @@ class GPUPartRenderer:
             raise MocapError(f"region weight must be between 0 and 1, got {weight}")
         self.region_weight = float(weight)
 
+    def set_edges(self, weight) -> None:
+        """Beyond the thesis: weight (>= 0) of the *edge* term. The searched part's outline pixels (visible
+        part pixels next to a pixel its projection does not cover) should lie on edges of the real
+        frame: ``E -= weight * mean |grad I . n|`` over them (all views pooled), ``n`` the outline's
+        normal, ``grad I`` the grey frame's gradient (intensity units per pixel, :data:`EDGE_SIGMA_PX`
+        smoothing). The outline depends on the pose alone, not on where the texture sits on the
+        surface, so it does not drift with re-learned textures. 0 = off (the thesis's criterion). The
+        term is summed on the CPU from the pass read back whole (no GPU reduction)."""
+        if not float(weight) >= 0.0:
+            raise MocapError(f"edge weight must be >= 0, got {weight}")
+        self.edge_weight = float(weight)
+
+    def _grad(self, v):
+        """(gx, gy) float32 gradient images of view ``v``'s frame, image coordinates (row 0 = top)."""
+        if self._frame_grad is None:
+            self._frame_grad = [None] * len(self.cameras)
+        if self._frame_grad[v] is None:
+            import cv2
+
+            g = cv2.cvtColor(np.ascontiguousarray(self._frame[v]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+            g = cv2.GaussianBlur(g, (0, 0), EDGE_SIGMA_PX)
+            self._frame_grad[v] = (cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0,
+                                   cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0)
+        return self._frame_grad[v]
+
+    def _edge_sums(self, img, K, nV, tw, th, ncols, shifts):
+        """Edge term sums of one pass: (K, nV) sum of |grad I . n| over the outline pixels, and their count.
+
+        ``img`` (FH, FW, 4) the pass read back (GL rows); channel 1 = visible part pixel, 2 = part
+        projection."""
+        import cv2
+
+        vis = img[..., 1] > 0.5
+        m = (img[..., 2] > 0.5).astype(np.float32)
+        cover = np.ones_like(vis)
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            cover &= np.roll(np.roll(m, dy, 0), dx, 1) > 0.5
+        ys, xs = np.nonzero(vis & ~cover)
+        sums = np.zeros((K, nV))
+        cnt = np.zeros((K, nV))
+        if len(ys) == 0:
+            return sums, cnt
+        ms = cv2.GaussianBlur(m, (0, 0), 1.0)
+        nx = cv2.Sobel(ms, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]
+        ny = -cv2.Sobel(ms, cv2.CV_32F, 0, 1, ksize=3)[ys, xs]   # GL rows go up, image rows down
+        nn = np.hypot(nx, ny) + 1e-6
+        tile = (ys // th) * ncols + xs // tw
+        v_of, k_of = tile // K, tile % K
+        for v in range(nV):
+            sel = np.flatnonzero(v_of == v)
+            if not len(sel):
+                continue
+            x0, y0, x1, y1 = self._part["views"][v]["roi"]
+            k = k_of[sel]
+            px = (xs[sel] - shifts[k, v, 0]).astype(np.int64)        # ROI-GL coordinates
+            py = (ys[sel] - shifts[k, v, 1]).astype(np.int64)
+            col = np.clip(x0 + px, 0, self.cameras[v].size[0] - 1)
+            row = np.clip(y1 - 1 - py, 0, self.cameras[v].size[1] - 1)
+            gx, gy = self._grad(v)
+            a = np.abs(gx[row, col] * nx[sel] + gy[row, col] * ny[sel]) / nn[sel]
+            sums[:, v] = np.bincount(k, weights=a, minlength=K)
+            cnt[:, v] = np.bincount(k, minlength=K)
+        return sums, cnt
+
     def _rebuild_vbos(self):
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._ibo_cache.clear()  # batches hold the old texture buffers
@@ -451,6 +521,7 @@ class GPUPartRenderer:
             frame.append(img[..., :3])
         self._frame = frame
         self._frame_hp = None   # the detail term's high-pass, made when a part search needs it
+        self._frame_grad = None  # the edge term's image gradients, likewise
 
     def set_background(self, plates, weight, match=BACKGROUND_MATCH) -> None:
         """Background plates for the criterion's background term (``background.BackgroundPlates``).
@@ -723,8 +794,13 @@ class GPUPartRenderer:
         if poses.ndim == 3:
             poses = poses[None]
         parts = [self._evaluate(poses[i:i + self.max_batch]) for i in range(0, len(poses), self.max_batch)]
-        sums = np.concatenate(parts, axis=0)  # (K, nV, 3)
-        return combine(sums[..., 0], sums[..., 1], sums[..., 2], self.penalty)
+        sums = np.concatenate(parts, axis=0)  # (K, nV, 3), with the edge term (K, nV, 5)
+        res = combine(sums[..., 0], sums[..., 1], sums[..., 2], self.penalty)
+        if self.edge_weight > 0:
+            n = sums[..., 4].sum(axis=1)
+            edge = np.where(n > 0, sums[..., 3].sum(axis=1) / np.maximum(n, 1), 0.0)
+            res = replace(res, E=res.E - self.edge_weight * edge)
+        return res
 
     def _evaluate(self, poses):
         import gpu
@@ -782,6 +858,12 @@ class GPUPartRenderer:
                             "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,),
                             **({"atlas2": self._anchor_atlas} if self.anchor is not None else {})})
             gpu.state.depth_test_set("NONE")
+        if self.edge_weight > 0:   # the edge term needs the pixels: read the pass back whole
+            img = t.read(0, FW, FH)
+            sums = _tile_sums(img, nrows, th, ncols, tw)[:n_tiles]
+            es, ec = self._edge_sums(img, K, nV, tw, th, ncols, shifts)
+            out = sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
+            return np.concatenate([out, es[..., None], ec[..., None]], axis=2)
         if FW * FH <= DIRECT_READ_PX:
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction
             # shader's extra flush; sum them on the CPU
