@@ -85,6 +85,11 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                 "compared with the part's mean colour, which shows the arm's "
                                                 "outline even where the textures drifted (0 = off)")
 
+    edges: bpy.props.FloatProperty(name="Edge term", default=0.0, min=0.0, max=10.0,  # tracker.DEFAULT_EDGES
+                                   description="Weight of the edge term: the arm's outline should lie on edges "
+                                               "of the frame, a cue the re-learned textures cannot drift "
+                                               "(0 = off)")
+
     anchor_detail: bpy.props.FloatProperty(name="Anchor detail", default=0.5,  # tracker.DEFAULT_ANCHOR_DETAIL
                                            min=0.0, max=1.0,
                                            description="Weight of the detail term in the error against the "
@@ -123,7 +128,8 @@ class MOCAP_OT_track(bpy.types.Operator):
         opt = TrackOptions(search=AnnealOptions(**{**TRACK_SEARCH_DEFAULTS, "method": self.method,
                                                    "max_evals": self.max_evals}), predict=self.predict,
                            anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
-                           region=self.region, stills=self.stills, anchor_detail=self.anchor_detail)
+                           region=self.region, stills=self.stills, anchor_detail=self.anchor_detail,
+                           edges=self.edges)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

@@ -110,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="experimental: weight 0..1 of the region term (each part pixel also compared with the "
                         "part's mean colour, which shows its outline even where textures drifted); default 0 = "
                         "off, see README")
+    t.add_argument("--edges", type=float, default=None, metavar="W",
+                   help="weight (>= 0) of the edge term: the searched part's outline should lie on edges of "
+                        "the frame, a cue that textures re-learned at the tracked pose cannot drift "
+                        "(default: the tracker's, see README; 0 = off, the thesis's criterion)")
     t.add_argument("--anchor-detail", type=float, default=None, metavar="D",
                    help="weight 0..1 of the anchor's detail term (high-pass grey images, which shading "
                         "changes leave alone) in the error against the anchor (default: the tracker's, see README)")

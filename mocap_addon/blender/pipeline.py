@@ -120,7 +120,8 @@ def cmd_track(args, progress):
     from ..tracker import check_count, check_weight
 
     over = {}
-    for k, upper in (("background", None), ("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0)):
+    for k, upper in (("background", None), ("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0),
+                     ("edges", None)):
         v = getattr(args, k, None)
         if v is not None:
             check_weight(f"--{k.replace('_', '-')}", v, upper)

@@ -415,7 +415,7 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
         "background_weight": inputs.options.background, "anchor_weight": inputs.options.anchor,
         "anchor_keyframes": inputs.options.anchor_keyframes, "anchor_frames": list(result.anchor_frames),
         "region_weight": inputs.options.region, "stills": inputs.options.stills,
-        "anchor_detail": inputs.options.anchor_detail,
+        "anchor_detail": inputs.options.anchor_detail, "edge_weight": inputs.options.edges,
         "still_views": [c.name for c, _ in inputs.stills],
         "smooth": inputs.options.smooth, "twist_in_forearm": inputs.options.twist_in_forearm,
         "arms": list(inputs.sides), "views": [c.name for c in inputs.cameras],

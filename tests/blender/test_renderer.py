@@ -536,3 +536,59 @@ def test_simplified_lod_keeps_the_silhouettes_and_evaluates_like_the_full_mesh(r
     single = np.array([lod.evaluate(P[k]).E[0] for k in range(6)])
     assert np.allclose(batched.E, single, atol=1e-3)
     assert np.argmin(batched.E) == 0          # the frame's own pose scores best
+
+
+def test_edge_term_rewards_outlines_on_real_edges(rig):
+    """The edge term (beyond the thesis) subtracts weight x the mean |grad I . n| over the searched
+    part's outline pixels, pooled over the views: checked against a CPU computation from label renders,
+    linear in the weight, the same batched and single, and larger at the pose whose outline lies on the
+    real frame's edges than with the arm turned away from it."""
+    import cv2
+
+    from mocap_addon.blender.gpu_render import EDGE_SIGMA_PX
+
+    r, cams, rng, pose, ts_a, _, labels = _set_a_scene(rig, seed=12)
+    part = PARTS.index("upper_arm_l")
+    ua = rig.role_bones("upper_arm_l")
+    # a flat body over a dark background: the frame's only edges are the body's outline
+    frame = {c.name: np.repeat(np.where(labels[v] > 0, 200, 40).astype(np.uint8)[..., None], 3, axis=2)
+             for v, c in enumerate(cams)}
+    r.set_textures(ts_a)
+    r.set_frame(frame)
+    num = den = 0.0
+    for v, c in enumerate(cams):
+        m = (labels[v] == part + 1).astype(np.float32)
+        cover = np.ones(m.shape, bool)
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            cover &= np.roll(np.roll(m, dy, 0), dx, 1) > 0.5
+        ys, xs = np.nonzero((m > 0.5) & ~cover)
+        ms = cv2.GaussianBlur(m, (0, 0), 1.0)
+        nx, ny = cv2.Sobel(ms, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(ms, cv2.CV_32F, 0, 1, ksize=3)
+        g = cv2.GaussianBlur(frame[c.name][..., 0].astype(np.float32), (0, 0), EDGE_SIGMA_PX)
+        gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8, cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8
+        a = np.abs(gx * nx + gy * ny)[ys, xs] / (np.hypot(nx, ny)[ys, xs] + 1e-6)
+        num, den = num + a.sum(), den + len(a)
+    assert den > 50
+
+    b = rig.bone_index("upperarm01.L")
+    turned = pose.copy()
+    turned[b] = turned[b] @ axis_angle([0.0, 0.0, 1.0], np.radians(15.0))
+    P = np.stack([pose, turned, pose])
+
+    def crit(w, poses=P):
+        r.set_edges(w)
+        r.begin_part(ua, pose)
+        res = r.evaluate(poses)
+        r.end_part()
+        return res.E
+
+    e0, e1, e2 = crit(0.0), crit(1.0), crit(2.0)
+    edge = e0 - e1
+    assert edge[0] == pytest.approx(num / den, rel=0.03)
+    assert e0 - e2 == pytest.approx(2.0 * edge, rel=1e-6)
+    assert edge[0] > 1.3 * edge[1]                   # the outline off the real edges scores less
+    assert edge[2] == pytest.approx(edge[0], abs=1e-6)
+    assert crit(1.0, pose[None])[0] == pytest.approx(e1[0], abs=1e-4)   # single == batched
+    with pytest.raises(Exception, match="edge weight"):
+        r.set_edges(-1.0)
+    r.set_edges(0.0)

@@ -69,6 +69,9 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     assert props["anchor_detail"].default == pytest.approx(DEFAULT_ANCHOR_DETAIL)
     assert (props["anchor_detail"].hard_min, props["anchor_detail"].hard_max) == (0.0, 1.0)
     assert props["stills"].default == DEFAULT_STILLS
+    from mocap_addon.tracker import DEFAULT_EDGES
+    assert props["edges"].default == pytest.approx(DEFAULT_EDGES)
+    assert props["edges"].hard_min == 0.0
     assert sorted(i.identifier for i in props["stills"].enum_items) == sorted(STILLS_MODES)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves

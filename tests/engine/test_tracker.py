@@ -203,6 +203,30 @@ def test_region_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig):
     run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 1), start, opt))
 
 
+def test_edge_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig):
+    """``TrackOptions.edges`` is handed to a renderer with ``set_edges`` (the GPU renderer) before the
+    first frame; the take file's key is validated; a renderer without it tracks as before."""
+    from mocap_addon.errors import MocapError
+    from mocap_addon.tracker import DEFAULT_EDGES
+
+    cams, arms, P, poses, start = setup
+
+    class WithEdges(MockRenderer):
+        def set_edges(self, w):
+            self.log.append(("edges", w))
+
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",),
+                       edges=0.75)
+    r = WithEdges(sample_rig, cams, poses)
+    run(track(r, sample_rig, frame_images(cams, 1), start, opt))
+    assert r.log[0] == ("edges", 0.75) and sum(e[0] == "edges" for e in r.log) == 1
+    assert TrackOptions().edges == DEFAULT_EDGES
+    assert TrackOptions.from_dict({"edges": 2.0}).edges == 2.0
+    with pytest.raises(MocapError, match="edges"):
+        TrackOptions.from_dict({"edges": -1.0})
+    run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 1), start, opt))
+
+
 def test_still_textures_and_the_detail_weight_reach_the_anchor(setup, sample_rig):
     """``track(still_textures=...)`` puts the stills' texture in the anchor as ``TrackOptions.stills``
     says (first: before the video's keyframes; off: not at all), and ``anchor_detail`` is handed to
