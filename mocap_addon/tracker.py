@@ -8,7 +8,9 @@ least occluded part first (7.6, occlusion ratio 7.8).  Each frame starts from th
 pose, optionally advanced by a constant-velocity prediction (beyond the thesis, each part search first
 scores a few other starts, ``TrackOptions.alt_starts``).  Beyond the thesis too, the criterion mixes
 in an *anchor* texture that does not drift: the capture stills' texture and the video's keyframes
-(:class:`~mocap_addon.texture.AnchorBank`, ``TrackOptions.anchor`` / ``stills`` / ``anchor_detail``).
+(:class:`~mocap_addon.texture.AnchorBank`, ``TrackOptions.anchor`` / ``stills`` / ``anchor_detail``),
+and an *edge* term that rewards the searched part's outline for lying on edges of the frame, a cue
+from the pose alone (``TrackOptions.edges``).
 
 The torso is assumed static (the thesis fixes the shoulders, 7.8): the criterion over the torso
 part is measured every frame and a warning is raised when it rises well above its first-frame value
@@ -68,8 +70,11 @@ DEFAULT_REGION = 0.0
 seeds, occlusion penalty 10) 0.1 lowered the sum of the six mean errors from 93.9 to 83.8 deg, but on
 the 160x120 clip of tests/blender/test_track_gpu.py it lost the right arm in 2 of 4 seeds (bench/TRACKING.md)."""
 
-DEFAULT_EDGES = 0.0
-"""Default weight of the edge term (``TrackOptions.edges``): off (experimental; bench/TRACKING.md)."""
+DEFAULT_EDGES = 0.5
+"""Default weight of the edge term (``TrackOptions.edges``). On bench/tracker.py (annealing seeds 0-7) it
+lowered the sum of the six mean errors from 53.0 to 31.6 (1.0: 36.0; 0.75, seeds 0-3: 35.6), on seeds
+8-15 from 57.1 to 44.3, and on the frontal pair (cam1 + cam6, seeds 0-1) from 139.9 to 26.2
+(bench/TRACKING.md)."""
 
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
@@ -162,8 +167,8 @@ class TrackOptions:
         :data:`DEFAULT_REGION`). Used when the renderer has ``set_region`` (the GPU renderer).
     edges : float >= 0, beyond the thesis: weight of the *edge* term: the criterion less this times the
         mean real-image gradient across the searched part's outline (``GPUPartRenderer.set_edges``), a
-        cue from the pose alone that re-learned textures cannot drift. 0 = off (the thesis; the default,
-        :data:`DEFAULT_EDGES`). Used when the renderer has ``set_edges`` (the GPU renderer).
+        cue from the pose alone that re-learned textures cannot drift. 0 = off (the thesis's criterion);
+        default :data:`DEFAULT_EDGES`. Used when the renderer has ``set_edges`` (the GPU renderer).
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their

@@ -85,7 +85,7 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                 "compared with the part's mean colour, which shows the arm's "
                                                 "outline even where the textures drifted (0 = off)")
 
-    edges: bpy.props.FloatProperty(name="Edge term", default=0.0, min=0.0, max=10.0,  # tracker.DEFAULT_EDGES
+    edges: bpy.props.FloatProperty(name="Edge term", default=0.5, min=0.0, max=10.0,  # tracker.DEFAULT_EDGES
                                    description="Weight of the edge term: the arm's outline should lie on edges "
                                                "of the frame, a cue the re-learned textures cannot drift "
                                                "(0 = off)")
