@@ -19,6 +19,9 @@ How one part search runs (``begin_part`` then many ``evaluate`` calls):
   self-occlusion by the depth buffer), samples the texture atlas bilinearly, fetches the real pixel
   and writes ``(|synt - real| * visible, visible, in_mask)``. A second pass sums blocks of 16x16
   pixels on the GPU, so the read-back is a few hundred bytes per hypothesis. One call = one pass.
+* With the edge term on (``set_edges``, beyond the thesis) the pass is read back whole instead and
+  each tile's outline pixels (visible part pixels beside a pixel the part's projection misses) are
+  scored on the CPU against the frame's gradient across the outline.
 
 Projection: ``gpu_util.view_projection`` reproduces ``Camera.project`` (OpenCV pixel centres).
 """
