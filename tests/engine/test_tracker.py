@@ -183,47 +183,29 @@ def test_anchor_keyframes_are_gated_on_a_steady_fit():
     assert _steady({}, hist)
 
 
-def test_region_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig):
-    """``TrackOptions.region`` is handed to a renderer with ``set_region`` (the GPU renderer) before the
-    first frame; a renderer without it (this mock, the CPU reference) tracks as before."""
-    from mocap_addon.tracker import DEFAULT_REGION
-
-    cams, arms, P, poses, start = setup
-
-    class WithRegion(MockRenderer):
-        def set_region(self, w):
-            self.log.append(("region", w))
-
-    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",),
-                       region=0.25)
-    r = WithRegion(sample_rig, cams, poses)
-    run(track(r, sample_rig, frame_images(cams, 1), start, opt))
-    assert r.log[0] == ("region", 0.25) and sum(e[0] == "region" for e in r.log) == 1
-    assert TrackOptions().region == DEFAULT_REGION
-    run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 1), start, opt))
-
-
-def test_edge_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig):
-    """``TrackOptions.edges`` is handed to a renderer with ``set_edges`` (the GPU renderer) before the
-    first frame; the take file's key is validated; a renderer without it tracks as before."""
+@pytest.mark.parametrize("term, setter, value", [("region", "set_region", 0.25), ("edges", "set_edges", 0.75)])
+def test_term_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig, term, setter, value):
+    """``TrackOptions.region`` / ``edges`` is handed to a renderer with ``set_region`` / ``set_edges``
+    (the GPU renderer) once, before the first frame; a renderer without it (this mock, the CPU
+    reference) tracks as before; the take file's value is validated."""
+    import mocap_addon.tracker as T
     from mocap_addon.errors import MocapError
-    from mocap_addon.tracker import DEFAULT_EDGES
 
     cams, arms, P, poses, start = setup
 
-    class WithEdges(MockRenderer):
-        def set_edges(self, w):
-            self.log.append(("edges", w))
+    class WithTerm(MockRenderer):
+        pass
 
+    setattr(WithTerm, setter, lambda self, w: self.log.append((term, w)))
     opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",),
-                       edges=0.75)
-    r = WithEdges(sample_rig, cams, poses)
+                       **{term: value})
+    r = WithTerm(sample_rig, cams, poses)
     run(track(r, sample_rig, frame_images(cams, 1), start, opt))
-    assert r.log[0] == ("edges", 0.75) and sum(e[0] == "edges" for e in r.log) == 1
-    assert TrackOptions().edges == DEFAULT_EDGES
-    assert TrackOptions.from_dict({"edges": 2.0}).edges == 2.0
-    with pytest.raises(MocapError, match="edges"):
-        TrackOptions.from_dict({"edges": -1.0})
+    assert r.log[0] == (term, value) and sum(e[0] == term for e in r.log) == 1
+    assert getattr(TrackOptions(), term) == getattr(T, f"DEFAULT_{term.upper()}")
+    assert getattr(TrackOptions.from_dict({term: value}), term) == value
+    with pytest.raises(MocapError, match=term):
+        TrackOptions.from_dict({term: -1.0})
     run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 1), start, opt))
 
 
