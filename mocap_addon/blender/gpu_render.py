@@ -117,6 +117,10 @@ def _face_labels(vertex_parts, faces):
     return lab
 
 
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+"""4-neighbourhood structuring element (the edge term's outline test)."""
+
+
 def _tile_sums(img, nrows, th, ncols, tw):
     """(nrows * ncols, 4) float64 sums of the ``th x tw`` tiles of ``img`` ((nrows th, ncols tw, 4)), tile
     order row-major. Summing one axis at a time is ~6x faster than numpy's two-axis reduction."""
@@ -453,9 +457,8 @@ class GPUPartRenderer:
 
         vis = img[..., 1] > 0.5
         m = (img[..., 2] > 0.5).astype(np.float32)
-        cover = np.ones_like(vis)
-        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-            cover &= np.roll(np.roll(m, dy, 0), dx, 1) > 0.5
+        # covered = the pixel and its 4 neighbours in the projection (tiles keep an empty margin)
+        cover = cv2.erode(m, _CROSS, borderType=cv2.BORDER_REPLICATE) > 0.5
         ys, xs = np.nonzero(vis & ~cover)
         sums = np.zeros((K, nV))
         cnt = np.zeros((K, nV))
