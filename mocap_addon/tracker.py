@@ -72,7 +72,7 @@ the 160x120 clip of tests/blender/test_track_gpu.py it lost the right arm in 2 o
 
 DEFAULT_EDGES = 0.5
 """Default weight of the edge term (``TrackOptions.edges``). On bench/tracker.py (annealing seeds 0-7) it
-lowered the sum of the six mean errors from 53.0 to 31.6 (1.0: 36.0; 0.75, seeds 0-3: 35.6), on seeds
+lowered the sum of the six mean errors from 53.0 to 31.6 (0.75: 31.8; 1.0: 36.0), on seeds
 8-15 from 57.1 to 44.3, and on the frontal pair (cam1 + cam6, seeds 0-1) from 139.9 to 26.2
 (bench/TRACKING.md)."""
 
