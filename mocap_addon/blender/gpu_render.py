@@ -276,7 +276,7 @@ class GPUPartRenderer:
         self.anchor_detail = 0.0
         self.region_weight = 0.0
         self.edge_weight = 0.0
-        self._frame_grad = None
+        self._frame_grad = [None] * len(self.cameras)   # per view, made when the edge term needs it
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
         self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
@@ -437,8 +437,6 @@ class GPUPartRenderer:
 
     def _grad(self, v):
         """(gx, gy) float32 gradient images of view ``v``'s frame, image coordinates (row 0 = top)."""
-        if self._frame_grad is None:
-            self._frame_grad = [None] * len(self.cameras)
         if self._frame_grad[v] is None:
             import cv2
 
@@ -527,7 +525,7 @@ class GPUPartRenderer:
             frame.append(img[..., :3])
         self._frame = frame
         self._frame_hp = None   # the detail term's high-pass, made when a part search needs it
-        self._frame_grad = None  # the edge term's image gradients, likewise
+        self._frame_grad = [None] * len(self.cameras)  # the edge term's image gradients, likewise
 
     def set_background(self, plates, weight, match=BACKGROUND_MATCH) -> None:
         """Background plates for the criterion's background term (``background.BackgroundPlates``).
