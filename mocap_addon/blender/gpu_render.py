@@ -17,7 +17,11 @@ How one part search runs (``begin_part`` then many ``evaluate`` calls):
   framebuffer, tight around that hypothesis' projected bone boxes. The fragment shader compares its
   depth with the static depth texture (exact occlusion by the rest of the body; the part's own
   self-occlusion by the depth buffer), samples the texture atlas bilinearly, fetches the real pixel
-  and writes ``(|synt - real| * visible, visible, in_mask)``. A second pass sums blocks of 16x16
+  and writes ``(|synt - real| * visible, visible, in_mask)``. Moving triangles that are not scored
+  (the forearm and hand while the upper arm is searched) are drawn first with a shader that only
+  writes depth and zeros, so they occlude exactly but cost no texture work (a scored fragment at
+  exactly their depth loses). Neither shader discards (the clip distances cut each hypothesis' triangles
+  to its tile), so llvmpipe can test depth before shading. A second pass sums blocks of 16x16
   pixels on the GPU, so the read-back is a few hundred bytes per hypothesis. One call = one pass.
 * With the edge term on (``set_edges``, beyond the thesis) the pass is read back whole instead and
   each tile's outline pixels (visible part pixels beside a pixel the part's projection misses) are
@@ -722,6 +726,8 @@ class GPUPartRenderer:
         G = S0 @ np.concatenate([np.c_[rig.bone_heads, np.ones(rig.n_bones)][:, :, None]], axis=0)
         centre = G[search_bones[0], :3, 0]
         radius = 1.05 * np.max(np.linalg.norm(posed[mv] - centre, axis=1)) + 0.02 if len(mv) else 0.0
+        # scored moving triangles and moving occluders (drawn first, depth only, cheap fragments)
+        mov_sc, mov_occ = mov_faces[in_mask[mov_faces]], mov_faces[~in_mask[mov_faces]]
         views = []
         for v, cam in enumerate(self.cameras):
             r = roi.get(cam.name) if roi else None
@@ -739,7 +745,9 @@ class GPUPartRenderer:
                   if self._background is not None else self._no_bg)
             views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4), bg=bg,
                               vp=view_projection(cam, self.near, self.far, roi=r),
-                              batch=self._batch(v, ("moving", hash(mov_faces.tobytes())), mov_faces)))
+                              batch=self._batch(v, ("moving", hash(mov_sc.tobytes())), mov_sc),
+                              occ=(self._batch(v, ("moving", hash(mov_occ.tobytes())), mov_occ)
+                                   if len(mov_occ) else None)))
         # the static batch key is per renderer; drop it so the next part re-creates its IBO
         for v in range(len(self.cameras)):
             self._ibo_cache.pop((v, ("static", id(self))), None)
@@ -857,6 +865,9 @@ class GPUPartRenderer:
             for v in range(nV):
                 V = P["views"][v]
                 x0, y0, x1, y1 = V["roi"]
+                if V["occ"] is not None:   # moving occluders (not scored): depth only, cheap fragments
+                    self._draw(gpu_shaders.get("occ" + self._variant), V["occ"], data, V["vp"],
+                               (x1 - x0, y1 - y0), (FW, FH), v, K)
                 self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
                            {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"],
                             "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,),

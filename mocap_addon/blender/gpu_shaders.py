@@ -124,6 +124,8 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
                 info.define("ANCHOR_DETAIL", f"{float(detail):.6f}")
                 info.define("DETAIL_GAIN", f"{float(DETAIL_GAIN):.6f}")
         info.fragment_out(0, "VEC4", "out_terms")
+    elif mode == "occ":
+        info.fragment_out(0, "VEC4", "out_terms")
     else:
         info.fragment_out(0, "VEC4", "out_zl")
         info.fragment_out(1, "VEC4", "out_color")
@@ -161,9 +163,9 @@ void main()
         frag = _FRAG_COMMON + """
 void main()
 {
-  vec2 fc = gl_FragCoord.xy;
-  if (fc.x < v_rect.x || fc.y < v_rect.y || fc.x >= v_rect.z || fc.y >= v_rect.w) discard;
-  ivec2 p = ivec2(fc - v_shift);
+  /* no discard: the vertex shader's clip distances already cut the triangles to the tile, and a
+     shader without discard lets llvmpipe test depth before shading (~20 % faster batched passes) */
+  ivec2 p = ivec2(gl_FragCoord.xy - v_shift);
   float zs = texelFetch(static_zl, p, 0).r;
   float m = float((mask_bits >> int(v_label + 0.5)) & 1);
   float vis = (v_z <= zs) ? m : 0.0;
@@ -210,6 +212,8 @@ void main()
   out_color = vec4(synt, 1.0);
 }
 """
+    if mode == "occ":
+        frag = "void main() { out_terms = vec4(0.0); }\n"
     info.fragment_source(frag)
     return info
 
@@ -285,6 +289,7 @@ _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_i
              "static_rigid": lambda: _puppet_info("static", True), "crit_rigid": lambda: _puppet_info("crit", True),
              "crit_anchor": lambda: _puppet_info("crit", anchor=True),
              "crit_rigid_anchor": lambda: _puppet_info("crit", True, anchor=True),
+             "occ": lambda: _puppet_info("occ"), "occ_rigid": lambda: _puppet_info("occ", True),
              "reduce": _reduce_info, "flat": _flat_info}
 
 

@@ -219,6 +219,36 @@ def test_batched_single_and_faithful_agree(rig, occluder_cell):
     assert batch.E[0] == batch.E.min() and batch.error[0] < 1.0
 
 
+def test_moving_occluders_hide_the_searched_part(rig):
+    """The forearm and hand move with the searched upper arm but are not scored: they are drawn first
+    into depth only (their own cheap shader), so where the folded forearm covers the upper arm its
+    pixels are not visible. The fast path's counts equal the full-frame path's, and the fold hides
+    the pixels it should (a lost occluder draw, or one at the wrong depth, would not)."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (240, 180)
+    cams = [_cam([0.8, -3.0, 1.3], [0.2, 0.0, 1.1], size, 280.0, "a"),
+            _cam([-1.2, -2.8, 1.6], [0.2, 0.0, 1.1], size, 280.0, "b")]
+    rng = np.random.default_rng(3)
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True)
+    tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
+    r.learn_textures(tex, pose)
+    r.set_frame({c.name: r.render(pose, v)[0] for v, c in enumerate(cams)})
+    ub, fb = rig.role_bones("upper_arm_l"), rig.role_bones("forearm_l")
+    r.begin_part(ub, pose)
+    P = np.repeat(pose[None], 3, 0)
+    P[:, ub[0]] = axis_angle([1, 0, 0], 0.6)
+    P[1, fb[0]] = axis_angle([1, 0, 0], 1.5)    # folded across the upper arm
+    P[2, fb[0]] = axis_angle([1, 0, 0], -1.5)   # folded away from the cameras
+    fast = r.evaluate(P)
+    faithful = r.evaluate_faithful(P, [PARTS.index("upper_arm_l")])
+    assert np.abs(fast.visible - faithful.visible).max() <= 2, (fast.visible, faithful.visible)
+    assert np.nanmax(np.abs(fast.error - faithful.error)) < 0.6
+    straight, folded, away = fast.visible.sum(axis=1)
+    assert folded < 0.75 * straight and away > 0.9 * straight, fast.visible
+
+
 def test_gpu_matches_numpy_reference(rig):
     """Same triangles, textures and hypotheses: the GPU criterion equals the CPU reference renderer's
     (up to rasterisation tie rules on shared edges)."""
