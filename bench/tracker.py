@@ -142,9 +142,12 @@ def score(rig, true_poses, poses, sides):
     rows = {}
     for s in sides:
         el, sw, tw, flex, rot = [], [], [], [], []
+        angles = {"true_twist": [], "tracked_twist": [], "tracked_flexion": []}
         for P, Q in zip(true_poses, poses):
             ut, et, tt, rot_t = arm_vectors(rig, P, s)
             ue, ee, te, rot_e = arm_vectors(rig, Q, s)
+            for k, x in zip(angles, (tt, te, ee)):
+                angles[k].append(round(float(x), 1))
             rot.append(abs(rot_e - rot_t))
             el.append(abs(ee - et))
             sw.append(np.degrees(np.arccos(np.clip(ut @ ue, -1, 1))))
@@ -167,7 +170,7 @@ def score(rig, true_poses, poses, sides):
                    "per_frame_worst": np.round(worst, 1).tolist(),
                    "per_frame": {"elbow": np.round(el, 1).tolist(), "swing": np.round(sw, 1).tolist(),
                                  "twist": np.round(tw, 1).tolist(), "true_flexion": np.round(flex, 1).tolist(),
-                                 "shoulder_rotation": np.round(rot, 1).tolist()}}
+                                 "shoulder_rotation": np.round(rot, 1).tolist(), **angles}}
     return rows
 
 
