@@ -61,6 +61,8 @@ def main(argv=None):
     ap.add_argument("--edges", type=float, default=0.0,
                     help="the edge term at this weight (GPUPartRenderer.set_edges; 0 = off): it reads every pass back")
     ap.add_argument("--occluder-cell", type=float, default=0.0, help="moving occluders' LOD cell (m); 0 = image LOD")
+    ap.add_argument("--occluder-px", type=float, default=None,
+                    help="moving occluders simplified to this RMS deviation in pixels (overrides --occluder-cell)")
     args = ap.parse_args(argv)
 
     import bpy  # noqa: F401
@@ -86,7 +88,7 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=args.lod_cell, lod_px=args.lod_px,
-                        occluder_cell=args.occluder_cell)
+                        occluder_cell=args.occluder_cell, occluder_px=args.occluder_px)
     r.set_edges(args.edges)
     if args.cycles:
         import tempfile
@@ -140,7 +142,9 @@ def main(argv=None):
     p = r._part
     lod_text = (f"lod_cell {args.lod_cell} m" if args.lod_px is None else
                 f"lod_px {args.lod_px}: simplified to {r.lod_tol * 1000:.2f} mm RMS")
-    lod_text += f", occluders {args.occluder_cell} m, edge term {args.edges:g}"
+    lod_text += (f", occluders {args.occluder_cell} m" if not args.occluder_px else
+                 f", occluders simplified to {r.occluder_tol * 1000:.2f} mm RMS ({args.occluder_px} px)")
+    lod_text += f", edge term {args.edges:g}"
     print(f"renderer bench — GPU: {r.renderer_name}")
     print(f"scene: sample body {len(rig.verts)} verts, {r.n_faces} triangles rendered ({lod_text}), "
           f"2 views {size[0]}x{size[1]}, {'Cycles' if args.cycles else 'noise'} textures; part upper_arm_l: "

@@ -211,6 +211,11 @@ class GPUPartRenderer:
         upper-arm search). 0.03 -> 834 triangles, ~40 % less CPU per evaluation on llvmpipe, but up to
         ~10 % of the scored pixels differ where the coarse hand covers the arm (0.015: 2.6 %, no
         measurable saving). See ``bench/renderer.py --occluder-cell``.
+    occluder_px : float or None
+        If given (> 0), the moving occluders are the mesh simplified to this RMS deviation in pixels of
+        the sharpest view (``mesh_lod.simplify_faces``, as ``lod_px``) instead: silhouettes stay within
+        a fraction of a pixel, so occlusion stays nearly exact with far fewer triangles. Overrides
+        ``occluder_cell``. See ``bench/renderer.py --occluder-px``.
     mipmaps : bool
         Trilinear filtering with mipmaps (thesis 7.4) through a hidden Blender image; otherwise
         hardware bilinear. Off by default: the textures come from the same cameras at about the same
@@ -223,8 +228,8 @@ class GPUPartRenderer:
     """
 
     def __init__(self, rig, cameras, rigid=True, occlusion_penalty=DEFAULT_OCCLUSION_PENALTY, max_batch=64,
-                 near=0.05, far=50.0, lod_cell=0.01, lod_px=None, occluder_cell=0.0, cull_back=True,
-                 mipmaps=False):
+                 near=0.05, far=50.0, lod_cell=0.01, lod_px=None, occluder_cell=0.0, occluder_px=None,
+                 cull_back=True, mipmaps=False):
         import gpu
 
         self.renderer_name = init_gpu()
@@ -243,15 +248,18 @@ class GPUPartRenderer:
             fine = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
             finest = max(np.max(lod_cell), 0.0)
         else:
-            moved = [b for role, names in rig.roles.items() if names for b in rig.role_bones(role)]
-            moved = moved or range(rig.n_bones)
-            groups = rigid_groups(rig.dominant_bone(), rig.bone_parents, moved, vparts)
-            m_per_px = 1.0 / max(self._px_per_m(c) for c in self.cameras)
-            self.lod_tol = min(max(float(lod_px), 0.0) * m_per_px, LOD_MAX_M)
-            fine = _simplified(rig, groups, self.lod_tol)
+            self.lod_tol = self._px_tolerance(lod_px)
+            fine = _simplified(rig, self._rigid_groups(vparts), self.lod_tol)
             finest = 0.0
-        coarse = (cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), occluder_cell, vparts)
-                  if occluder_cell > finest else np.zeros((0, 3), np.int64))
+        self.occluder_tol = 0.0
+        """RMS deviation (metres) of the simplified moving occluders (``occluder_px``; 0 otherwise)."""
+        if occluder_px:
+            self.occluder_tol = self._px_tolerance(occluder_px)
+            coarse = _simplified(rig, self._rigid_groups(vparts), self.occluder_tol)
+        elif occluder_cell > finest:
+            coarse = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), occluder_cell, vparts)
+        else:
+            coarse = np.zeros((0, 3), np.int64)
         self.faces = np.concatenate([fine, coarse])
         """(F, 3) int64 triangles the renderer knows: ``rig.faces`` decimated at ``lod_cell`` or
         ``lod_px`` (the image), then at ``occluder_cell`` (moving occluders during a part search);
@@ -295,6 +303,17 @@ class GPUPartRenderer:
         qv = gpu.types.GPUVertBuf(quad, 4)
         qv.attr_fill("pos", np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], np.float32))
         self._quad = gpu.types.GPUBatch(type="TRI_STRIP", buf=qv)
+
+    def _rigid_groups(self, vparts):
+        """(V,) simplification groups of the rig (``mesh_lod.rigid_groups`` over the bones tracking moves)."""
+        rig = self.rig
+        moved = [b for role, names in rig.roles.items() if names for b in rig.role_bones(role)]
+        return rigid_groups(rig.dominant_bone(), rig.bone_parents, moved or range(rig.n_bones), vparts)
+
+    def _px_tolerance(self, px):
+        """``px`` pixels of the sharpest view at the subject, in metres (at most ``LOD_MAX_M``)."""
+        m_per_px = 1.0 / max(self._px_per_m(c) for c in self.cameras)
+        return min(max(float(px), 0.0) * m_per_px, LOD_MAX_M)
 
     # ------------------------------------------------------------------ textures and frames
     def _view_vbo(self, view):

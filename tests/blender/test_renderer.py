@@ -181,13 +181,14 @@ def test_gpu_depth_maps_give_the_same_texture_visibility(rig):
         assert np.mean(t_cpu.face_visible[c] == t_gpu.face_visible[c]) > 0.99
 
 
-@pytest.mark.parametrize("occluder_cell", [0.0, 0.03])
-def test_batched_single_and_faithful_agree(rig, occluder_cell):
+@pytest.mark.parametrize("occluder_cell, occluder_px", [(0.0, None), (0.03, None), (0.0, 0.5)])
+def test_batched_single_and_faithful_agree(rig, occluder_cell, occluder_px):
     """The fast path (static body once, part tiles, GPU reduction) computes the thesis's criterion:
     the same pixel counts as the full-frame CPU path (up to edge pixels whose centre lies within the
     rasteriser's 1/256 px snapping of an edge, which can flip with the tile position) when the
     occluders are at image detail, within a few percent when the moving occluders (forearm, hand)
-    use the coarse LOD; batched equals single the same way."""
+    use the coarse LOD or are simplified to half a pixel (fewer triangles than at image detail);
+    batched equals single the same way."""
     from mocap_addon.blender.gpu_render import GPUPartRenderer
 
     size = (240, 180)
@@ -195,12 +196,19 @@ def test_batched_single_and_faithful_agree(rig, occluder_cell):
             _cam([-1.2, -2.8, 1.6], [0.2, 0.0, 1.1], size, 280.0, "b")]
     rng = np.random.default_rng(3)
     pose = identity_pose(rig)
-    r = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=occluder_cell)
+    r = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=occluder_cell, occluder_px=occluder_px)
     tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
     r.learn_textures(tex, pose)
     r.set_frame({c.name: r.render(pose, v)[0] for v, c in enumerate(cams)})
     ub = rig.role_bones("upper_arm_l")
     r.begin_part(ub, pose)
+    if occluder_px:
+        full = GPUPartRenderer(rig, cams, rigid=True)
+        full.learn_textures(tex, pose)
+        full.set_frame({c.name: full.render(pose, v)[0] for v, c in enumerate(cams)})
+        full.begin_part(ub, pose)
+        assert r._part["n_moving_faces"] < 0.8 * full._part["n_moving_faces"]
+        assert 0 < r.occluder_tol <= 0.5 / 280.0 * 3.5   # half a pixel at ~3.5 m
     P = np.repeat(pose[None], 12, 0)
     for k in range(1, 12):
         a = rng.normal(0, 0.25, 3)
@@ -210,7 +218,7 @@ def test_batched_single_and_faithful_agree(rig, occluder_cell):
     assert np.abs(batch.visible - np.concatenate([s.visible for s in single])).max() <= 2
     assert np.allclose(batch.E, [s.E[0] for s in single], rtol=0.01, atol=0.5)
     faithful = r.evaluate_faithful(P, [PARTS.index("upper_arm_l")])
-    if occluder_cell == 0.0:
+    if occluder_cell == 0.0 and not occluder_px:
         assert np.abs(batch.visible - faithful.visible).max() <= 2
         assert np.nanmax(np.abs(batch.error - faithful.error)) < 0.6  # float vs 8-bit rounding
     else:
