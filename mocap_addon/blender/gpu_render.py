@@ -20,8 +20,8 @@ How one part search runs (``begin_part`` then many ``evaluate`` calls):
   and writes ``(|synt - real| * visible, visible, in_mask)``. Moving triangles that are not scored
   (the forearm and hand while the upper arm is searched) are drawn first with a shader that only
   writes depth and zeros, so they occlude exactly but cost no texture work (a scored fragment at
-  exactly their depth loses). Neither shader discards (the clip distances cut each hypothesis' triangles
-  to its tile), so llvmpipe can test depth before shading. A second pass sums blocks of 16x16
+  exactly their depth loses). These two shaders do not discard (the clip distances cut each
+  hypothesis' triangles to its tile), so llvmpipe can test depth before shading. A second pass sums blocks of 16x16
   pixels on the GPU, so the read-back is a few hundred bytes per hypothesis. One call = one pass.
 * With the edge term on (``set_edges``, beyond the thesis) the pass is read back whole instead and
   each tile's outline pixels (visible part pixels beside a pixel the part's projection misses) are
@@ -262,7 +262,8 @@ class GPUPartRenderer:
             coarse = np.zeros((0, 3), np.int64)
         self.faces = np.concatenate([fine, coarse])
         """(F, 3) int64 triangles the renderer knows: ``rig.faces`` decimated at ``lod_cell`` or
-        ``lod_px`` (the image), then at ``occluder_cell`` (moving occluders during a part search);
+        ``lod_px`` (the image), then at ``occluder_cell`` or ``occluder_px`` (moving occluders during a
+        part search);
         learn textures on these."""
         self.face_lod = np.r_[np.zeros(len(fine), np.int8), np.ones(len(coarse), np.int8)]
         self._fine = np.flatnonzero(self.face_lod == 0)

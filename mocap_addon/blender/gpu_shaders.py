@@ -59,7 +59,9 @@ vec3 sample_atlas(vec2 t)
 
 
 def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
-    """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
+    """``mode``: 'static' (z/label + colour outputs), 'crit' (per-pixel criterion terms) or 'occ' (the
+    moving occluders of a part search: the crit vertex stage, a fragment stage writing zeros only, so
+    they fill the depth buffer and cost no texture work);
     ``rigid``: skin by the first (dominant) bone only; ``anchor`` ('crit' only): also compare with the
     anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it); ``region``
     ('crit' only): the region term's weight, compiled in (0 = no region term); ``detail`` (with
@@ -164,7 +166,7 @@ void main()
 void main()
 {
   /* no discard: the vertex shader's clip distances already cut the triangles to the tile, and a
-     shader without discard lets llvmpipe test depth before shading (~20 % faster batched passes) */
+     shader without discard lets llvmpipe test depth before shading (README, Measured figures) */
   ivec2 p = ivec2(gl_FragCoord.xy - v_shift);
   float zs = texelFetch(static_zl, p, 0).r;
   float m = float((mask_bits >> int(v_label + 0.5)) & 1);
@@ -294,7 +296,7 @@ _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_i
 
 
 def get(name, region=0.0, detail=0.0):
-    """The cached ``GPUShader`` ``name`` ('static', 'crit', '..._rigid', 'crit..._anchor', 'reduce', 'flat'),
+    """The cached ``GPUShader`` ``name`` ('static', 'crit', 'occ', '..._rigid', 'crit..._anchor', 'reduce', 'flat'),
     created on first use; ``region`` > 0 (a 'crit' shader): the variant with that region-term weight
     compiled in, ``detail`` > 0 (a 'crit..._anchor' shader) the same for the anchor's detail term (one
     shader per weights in use)."""
