@@ -207,7 +207,9 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
     from mocap_addon.blender.track_io import OCCLUSION_PENALTY
 
     penalty = OCCLUSION_PENALTY if args.penalty is None else args.penalty
-    renderer = GPUPartRenderer(rig, cams, rigid=not args.lbs, occlusion_penalty=penalty)
+    renderer = GPUPartRenderer(rig, cams, rigid=not args.lbs, occlusion_penalty=penalty,
+                               **({"lod_px": args.lod_px} if args.lod_px is not None else {}),
+                               **({"occluder_px": args.occluder_px} if args.occluder_px is not None else {}))
     learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
     stills = None
     if args.stills != "off":
@@ -295,6 +297,10 @@ def main(argv=None):
     ap.add_argument("--region", type=float, default=None,
                     help="weight 0..1 of the region term (TrackOptions.region; default the tracker's DEFAULT_REGION; "
                          "0 = off)")
+    ap.add_argument("--lod-px", type=float, default=None,
+                    help="renderer mesh simplified to this RMS deviation in pixels (GPUPartRenderer lod_px)")
+    ap.add_argument("--occluder-px", type=float, default=None,
+                    help="moving occluders simplified to this RMS deviation in pixels (GPUPartRenderer occluder_px)")
     ap.add_argument("--edges", type=float, default=None,
                     help="weight of the edge term (TrackOptions.edges; default the tracker's DEFAULT_EDGES; 0 = off)")
     ap.add_argument("--stills", default=None, choices=("fallback", "first", "off"),
