@@ -207,9 +207,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
     from mocap_addon.blender.track_io import OCCLUSION_PENALTY
 
     penalty = OCCLUSION_PENALTY if args.penalty is None else args.penalty
-    renderer = GPUPartRenderer(rig, cams, rigid=not args.lbs, occlusion_penalty=penalty,
-                               **({"lod_px": args.lod_px} if args.lod_px is not None else {}),
-                               **({"occluder_px": args.occluder_px} if args.occluder_px is not None else {}))
+    renderer = GPUPartRenderer(rig, cams, rigid=not args.lbs, occlusion_penalty=penalty, lod_px=args.lod_px,
+                               occluder_px=args.occluder_px)
     learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
     stills = None
     if args.stills != "off":

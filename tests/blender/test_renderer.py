@@ -181,6 +181,23 @@ def test_gpu_depth_maps_give_the_same_texture_visibility(rig):
         assert np.mean(t_cpu.face_visible[c] == t_gpu.face_visible[c]) > 0.99
 
 
+def _two_view_scene(rig, **renderer_kw):
+    """A renderer over two 240x180 views of the rest pose with random textures, whose frame is its own
+    render (so the rest pose scores 0), and the random generator after the textures."""
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    size = (240, 180)
+    cams = [_cam([0.8, -3.0, 1.3], [0.2, 0.0, 1.1], size, 280.0, "a"),
+            _cam([-1.2, -2.8, 1.6], [0.2, 0.0, 1.1], size, 280.0, "b")]
+    rng = np.random.default_rng(3)
+    pose = identity_pose(rig)
+    r = GPUPartRenderer(rig, cams, rigid=True, **renderer_kw)
+    tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
+    r.learn_textures(tex, pose)
+    r.set_frame({c.name: r.render(pose, v)[0] for v, c in enumerate(cams)})
+    return r, rng
+
+
 @pytest.mark.parametrize("occluder_cell, occluder_px", [(0.0, None), (0.03, None), (0.0, 0.5)])
 def test_batched_single_and_faithful_agree(rig, occluder_cell, occluder_px):
     """The fast path (static body once, part tiles, GPU reduction) computes the thesis's criterion:
@@ -189,23 +206,12 @@ def test_batched_single_and_faithful_agree(rig, occluder_cell, occluder_px):
     occluders are at image detail, within a few percent when the moving occluders (forearm, hand)
     use the coarse LOD or are simplified to half a pixel (fewer triangles than at image detail);
     batched equals single the same way."""
-    from mocap_addon.blender.gpu_render import GPUPartRenderer
-
-    size = (240, 180)
-    cams = [_cam([0.8, -3.0, 1.3], [0.2, 0.0, 1.1], size, 280.0, "a"),
-            _cam([-1.2, -2.8, 1.6], [0.2, 0.0, 1.1], size, 280.0, "b")]
-    rng = np.random.default_rng(3)
+    r, rng = _two_view_scene(rig, occluder_cell=occluder_cell, occluder_px=occluder_px)
     pose = identity_pose(rig)
-    r = GPUPartRenderer(rig, cams, rigid=True, occluder_cell=occluder_cell, occluder_px=occluder_px)
-    tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
-    r.learn_textures(tex, pose)
-    r.set_frame({c.name: r.render(pose, v)[0] for v, c in enumerate(cams)})
     ub = rig.role_bones("upper_arm_l")
     r.begin_part(ub, pose)
     if occluder_px:
-        full = GPUPartRenderer(rig, cams, rigid=True)
-        full.learn_textures(tex, pose)
-        full.set_frame({c.name: full.render(pose, v)[0] for v, c in enumerate(cams)})
+        full, _ = _two_view_scene(rig)
         full.begin_part(ub, pose)
         assert r._part["n_moving_faces"] < 0.8 * full._part["n_moving_faces"]
         assert 0 < r.occluder_tol <= 0.5 / 280.0 * 3.5   # half a pixel at ~3.5 m
@@ -232,17 +238,8 @@ def test_moving_occluders_hide_the_searched_part(rig):
     into depth only (their own cheap shader), so where the folded forearm covers the upper arm its
     pixels are not visible. The fast path's counts equal the full-frame path's, and the fold hides
     the pixels it should (a lost occluder draw, or one at the wrong depth, would not)."""
-    from mocap_addon.blender.gpu_render import GPUPartRenderer
-
-    size = (240, 180)
-    cams = [_cam([0.8, -3.0, 1.3], [0.2, 0.0, 1.1], size, 280.0, "a"),
-            _cam([-1.2, -2.8, 1.6], [0.2, 0.0, 1.1], size, 280.0, "b")]
-    rng = np.random.default_rng(3)
+    r, _ = _two_view_scene(rig)
     pose = identity_pose(rig)
-    r = GPUPartRenderer(rig, cams, rigid=True)
-    tex = {c.name: (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8) for c in cams}
-    r.learn_textures(tex, pose)
-    r.set_frame({c.name: r.render(pose, v)[0] for v, c in enumerate(cams)})
     ub, fb = rig.role_bones("upper_arm_l"), rig.role_bones("forearm_l")
     r.begin_part(ub, pose)
     P = np.repeat(pose[None], 3, 0)
