@@ -21,8 +21,9 @@ How one part search runs (``begin_part`` then many ``evaluate`` calls):
   (the forearm and hand while the upper arm is searched) are drawn first with a shader that only
   writes depth and zeros, so they occlude exactly but cost no texture work (a scored fragment at
   exactly their depth loses). These two shaders do not discard (the clip distances cut each
-  hypothesis' triangles to its tile), so llvmpipe can test depth before shading. A second pass sums blocks of 16x16
-  pixels on the GPU, so the read-back is a few hundred bytes per hypothesis. One call = one pass.
+  hypothesis' triangles to its tile), so llvmpipe can test depth before shading. A second pass sums
+  blocks of 16x16 pixels on the GPU, so the read-back is a few hundred bytes per hypothesis. One
+  call = one pass.
 * With the edge term on (``set_edges``, beyond the thesis) the pass is read back whole instead and
   each tile's outline pixels (visible part pixels beside a pixel the part's projection misses) are
   scored on the CPU against the frame's gradient across the outline.
@@ -244,18 +245,19 @@ class GPUPartRenderer:
         vparts = rig.vertex_parts()
         self.lod_tol = 0.0
         """RMS deviation (metres) of the simplified triangles (``lod_px``; 0 otherwise)."""
+        groups = self._rigid_groups(vparts) if (lod_px is not None or occluder_px) else None
         if lod_px is None:
             fine = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), lod_cell, vparts)
             finest = max(np.max(lod_cell), 0.0)
         else:
             self.lod_tol = self._px_tolerance(lod_px)
-            fine = _simplified(rig, self._rigid_groups(vparts), self.lod_tol)
+            fine = _simplified(rig, groups, self.lod_tol)
             finest = 0.0
         self.occluder_tol = 0.0
         """RMS deviation (metres) of the simplified moving occluders (``occluder_px``; 0 otherwise)."""
         if occluder_px:
             self.occluder_tol = self._px_tolerance(occluder_px)
-            coarse = _simplified(rig, self._rigid_groups(vparts), self.occluder_tol)
+            coarse = _simplified(rig, groups, self.occluder_tol)
         elif occluder_cell > finest:
             coarse = cluster_faces(rig.verts, rig.faces, rig.dominant_bone(), occluder_cell, vparts)
         else:
