@@ -235,8 +235,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
-                       region=args.region, edges=args.edges, stills=args.stills, anchor_detail=args.anchor_detail,
-                       alt_starts=args.alt_starts)
+                       region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain, stills=args.stills,
+                       anchor_detail=args.anchor_detail, alt_starts=args.alt_starts)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
                       still_textures=stills),
@@ -302,6 +302,9 @@ def main(argv=None):
                     help="moving occluders simplified to this RMS deviation in pixels (GPUPartRenderer occluder_px)")
     ap.add_argument("--edges", type=float, default=None,
                     help="weight of the edge term (TrackOptions.edges; default the tracker's DEFAULT_EDGES; 0 = off)")
+    ap.add_argument("--forearm-edge-gain", type=float, default=None,
+                    help="gain of the edge term in the forearm searches (TrackOptions.forearm_edge_gain; default "
+                         "the tracker's DEFAULT_FOREARM_EDGE_GAIN; 1 = the same weight as the upper arm's)")
     ap.add_argument("--stills", default=None, choices=("fallback", "first", "off"),
                     help="how the anchor uses the capture stills' texture (TrackOptions.stills; default the "
                          "tracker's DEFAULT_STILLS; 'off' = keyframes and flat part colours only)")
@@ -334,14 +337,16 @@ def main(argv=None):
     for opt, default in (("region", T.DEFAULT_REGION), ("anchor", T.DEFAULT_ANCHOR),
                          ("anchor_keyframes", T.DEFAULT_ANCHOR_KEYFRAMES), ("smooth", T.DEFAULT_SMOOTH),
                          ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
-                         ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES)):
+                         ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES),
+                         ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN)):
         if getattr(args, opt) is None:
             setattr(args, opt, default)
     if isinstance(args.alt_starts, str):
         args.alt_starts = () if args.alt_starts == "none" else tuple(float(w) for w in args.alt_starts.split(","))
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
-        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges}, stills {args.stills}, "
+        f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
+        f"(x {args.forearm_edge_gain} in the forearm searches), stills {args.stills}, "
         f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))

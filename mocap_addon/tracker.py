@@ -76,6 +76,9 @@ lowered the sum of the six mean errors from 53.0 to 31.6 (0.75: 31.8; 1.0: 36.0)
 8-15 from 57.1 to 44.3, and on the frontal pair (cam1 + cam6, seeds 0-1) from 139.9 to 26.2
 (bench/TRACKING.md)."""
 
+DEFAULT_FOREARM_EDGE_GAIN = 1.0
+"""Default gain of the edge term in the forearm searches (``TrackOptions.forearm_edge_gain``)."""
+
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
 """Default cap on the anchor's texture sets (``TrackOptions.anchor_keyframes``): on bench/tracker.py (4
@@ -169,6 +172,10 @@ class TrackOptions:
         mean real-image gradient across the searched part's outline (``GPUPartRenderer.set_edges``), a
         cue from the pose alone that re-learned textures cannot drift. 0 = off (the thesis's criterion);
         default :data:`DEFAULT_EDGES`. Used when the renderer has ``set_edges`` (the GPU renderer).
+    forearm_edge_gain : float >= 0, beyond the thesis: the edge term's weight in the forearm searches is
+        ``edges * forearm_edge_gain`` (the forearm + hand outline pins the elbow and the forearm twist
+        that the re-learned textures let drift); 1 = the same weight for every part. Default
+        :data:`DEFAULT_FOREARM_EDGE_GAIN`.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -207,6 +214,7 @@ class TrackOptions:
     anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
     region: float = DEFAULT_REGION
     edges: float = DEFAULT_EDGES
+    forearm_edge_gain: float = DEFAULT_FOREARM_EDGE_GAIN
     stills: str = DEFAULT_STILLS
     anchor_detail: float = DEFAULT_ANCHOR_DETAIL
     torso_warn_factor: float = 1.5
@@ -217,8 +225,8 @@ class TrackOptions:
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
                  "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
-                 "anchor_detail", "alt_starts", "edges", "torso_check", "torso_check_every", "polish_evals",
-                 "torso_warn_factor", "torso_warn_min"}
+                 "anchor_detail", "alt_starts", "edges", "forearm_edge_gain", "torso_check", "torso_check_every",
+                 "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
@@ -229,7 +237,7 @@ class TrackOptions:
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
         for k, hi in (("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0), ("smooth", None),
-                      ("background", None), ("edges", None)):
+                      ("background", None), ("edges", None), ("forearm_edge_gain", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_stills_mode(d.get("stills", DEFAULT_STILLS))
@@ -508,8 +516,15 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         plates = BackgroundPlates(renderer.cameras)
     if hasattr(renderer, "set_region"):
         renderer.set_region(opt.region)
-    if hasattr(renderer, "set_edges"):
-        renderer.set_edges(opt.edges)
+    edge_weights = {stage: opt.edges * (opt.forearm_edge_gain if stage == "forearm" else 1.0) for stage, _ in stages}
+    edge_now = [None]
+
+    def set_edges(w):   # the renderer's edge weight, set when it changes (per stage: forearm_edge_gain)
+        if hasattr(renderer, "set_edges") and w != edge_now[0]:
+            renderer.set_edges(w)
+            edge_now[0] = w
+
+    set_edges(opt.edges)
     for index, (frame, images) in enumerate(frames):
         t0 = time.perf_counter()
         renderer.set_frame(images)
@@ -567,6 +582,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                     # the last pose plus these fractions of the predicted change (the prediction overshoots
                     # when a joint stops)
                     alts = [a.clip(params[s] + w * (start[s] - params[s])) for w in opt.alt_starts]
+                set_edges(edge_weights[stage])
                 cur[s], obj, ne, nc = _search_part(renderer, a, pose, cur[s], free, bones, masks, so,
                                                    opt.step_scale, root_offset, stage if opt.scan else None,
                                                    opt.smooth, alts)
@@ -576,6 +592,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 crit[part], err[part], vis[part] = obj.best
                 if vis[part] < LOW_CONFIDENCE_V:
                     fw.append(f"frame {frame}: {part} mostly hidden (V={vis[part]:.2f}); low confidence")
+        set_edges(opt.edges)   # the polish and the torso check: the upper arm's weight
         if opt.polish_evals > 0:
             for s, a in arms.items():
                 free = opt.dofs.free(range(5))

@@ -89,6 +89,12 @@ class MOCAP_OT_track(bpy.types.Operator):
                                    description="Weight of the edge term: the arm's outline should lie on edges "
                                                "of the frame, a cue the re-learned textures cannot drift "
                                                "(0 = off)")
+    forearm_edge_gain: bpy.props.FloatProperty(name="Forearm edge gain", default=1.0,  # tracker.DEFAULT_FOREARM_EDGE_GAIN
+                                               min=0.0, max=10.0,
+                                               description="The edge term's weight in the forearm searches is the "
+                                                           "edge term times this: the forearm and hand outline "
+                                                           "pins the elbow and the forearm twist (1 = the same "
+                                                           "weight as the upper arm's)")
 
     anchor_detail: bpy.props.FloatProperty(name="Anchor detail", default=0.5,  # tracker.DEFAULT_ANCHOR_DETAIL
                                            min=0.0, max=1.0,
@@ -129,7 +135,7 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                    "max_evals": self.max_evals}), predict=self.predict,
                            anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
                            region=self.region, stills=self.stills, anchor_detail=self.anchor_detail,
-                           edges=self.edges)
+                           edges=self.edges, forearm_edge_gain=self.forearm_edge_gain)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

@@ -114,6 +114,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weight (>= 0) of the edge term: the searched part's outline should lie on edges of "
                         "the frame, a cue that textures re-learned at the tracked pose cannot drift "
                         "(default: the tracker's, see README; 0 = off, the thesis's criterion)")
+    t.add_argument("--forearm-edge-gain", type=float, default=None, metavar="G",
+                   help="gain (>= 0) of the edge term in the forearm searches: their weight is --edges times G "
+                        "(the forearm and hand outline pins the elbow and the forearm twist; default: the "
+                        "tracker's, see README; 1 = the same weight as the upper arm's)")
     t.add_argument("--anchor-detail", type=float, default=None, metavar="D",
                    help="weight 0..1 of the anchor's detail term (high-pass grey images, which shading "
                         "changes leave alone) in the error against the anchor (default: the tracker's, see README)")

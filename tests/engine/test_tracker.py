@@ -209,6 +209,38 @@ def test_term_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig, ter
     run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 1), start, opt))
 
 
+def test_forearm_edge_gain_scales_the_edge_weight_in_the_forearm_searches(setup, sample_rig):
+    """``TrackOptions.forearm_edge_gain``: every forearm search runs with ``edges * gain``, every upper-arm
+    search (and the torso check after them) with ``edges``; the renderer is told only when the weight
+    changes; the take file's value is validated."""
+    from mocap_addon.errors import MocapError
+
+    cams, arms, P, poses, start = setup
+
+    class WithEdges(MockRenderer):
+        def set_edges(self, w):
+            self.log.append(("edges", w))
+
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False,
+                       edges=0.75, forearm_edge_gain=2.0)
+    r = WithEdges(sample_rig, cams, poses)
+    run(track(r, sample_rig, frame_images(cams, 2), start, opt))
+    weight, seen = None, []
+    fore = {PARTS.index(f"forearm_{s}") for s in "lr"}
+    for e in r.log:
+        if e[0] == "edges":
+            weight = e[1]
+        elif e[0] == "begin":
+            seen.append((e[2][0] in fore, weight))
+    assert sorted(set(seen)) == [(False, 0.75), (True, 1.5)]
+    assert len(seen) == 2 * 2 * 2     # 2 frames x 2 arms x 2 stages
+    edges = [e[1] for e in r.log if e[0] == "edges"]
+    assert all(a != b for a, b in zip(edges, edges[1:]))     # only changes are sent
+    assert TrackOptions.from_dict({"forearm_edge_gain": 3}).forearm_edge_gain == 3
+    with pytest.raises(MocapError, match="forearm_edge_gain"):
+        TrackOptions.from_dict({"forearm_edge_gain": -1.0})
+
+
 def test_still_textures_and_the_detail_weight_reach_the_anchor(setup, sample_rig):
     """``track(still_textures=...)`` puts the stills' texture in the anchor as ``TrackOptions.stills``
     says (first: before the video's keyframes; off: not at all), and ``anchor_detail`` is handed to
