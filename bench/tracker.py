@@ -269,7 +269,9 @@ def main(argv=None):
     ap.add_argument("--speculative", action="store_true")
     ap.add_argument("--score-children", action="store_true",
                     help="the upper-arm search also scores the forearm and hand (they show its twist)")
-    ap.add_argument("--scan", action="store_true", help="coarse start grid before each forearm search (TrackOptions.scan)")
+    ap.add_argument("--scan", action=argparse.BooleanOptionalAction, default=None,
+                    help="coarse start grid before each forearm search (TrackOptions.scan; default the tracker's "
+                         "DEFAULT_SCAN)")
     ap.add_argument("--twist-in-forearm", action=argparse.BooleanOptionalAction, default=None,
                     help="the forearm search re-searches the shoulder twist too (TrackOptions.twist_in_forearm; "
                          "default the tracker's DEFAULT_TWIST_IN_FOREARM)")
@@ -338,7 +340,7 @@ def main(argv=None):
                          ("anchor_keyframes", T.DEFAULT_ANCHOR_KEYFRAMES), ("smooth", T.DEFAULT_SMOOTH),
                          ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
                          ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES),
-                         ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN)):
+                         ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN), ("scan", T.DEFAULT_SCAN)):
         if getattr(args, opt) is None:
             setattr(args, opt, default)
     if isinstance(args.alt_starts, str):
@@ -346,7 +348,7 @@ def main(argv=None):
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
         f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
-        f"(x {args.forearm_edge_gain} in the forearm searches), stills {args.stills}, "
+        f"(x {args.forearm_edge_gain} in the forearm searches), start scan {args.scan}, stills {args.stills}, "
         f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))

@@ -76,8 +76,14 @@ lowered the sum of the six mean errors from 53.0 to 31.6 (0.75: 31.8; 1.0: 36.0)
 8-15 from 57.1 to 44.3, and on the frontal pair (cam1 + cam6, seeds 0-1) from 139.9 to 26.2
 (bench/TRACKING.md)."""
 
-DEFAULT_FOREARM_EDGE_GAIN = 1.0
-"""Default gain of the edge term in the forearm searches (``TrackOptions.forearm_edge_gain``)."""
+DEFAULT_FOREARM_EDGE_GAIN = 2.0
+DEFAULT_SCAN = True
+"""Defaults of ``TrackOptions.forearm_edge_gain`` and ``scan``: the forearm searches weigh the edge term
+twice (1.0 at the default ``edges``) and start from the best point of a coarse elbow x twist grid. On
+bench/tracker.py (annealing seeds 0-13) together they lowered the sum of the six mean errors from 35.1
+to 28.5 (lower in 10 of the 14 seeds; on seeds 8-13, run after the choice, 30.4 against 29.6); the
+gain without the scan gave 42.1 against 37.7 on seeds 0-8 (two seeds lost the left arm)
+(bench/TRACKING.md)."""
 
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
@@ -127,7 +133,7 @@ class TrackOptions:
         (axial rotation of the upper arm), which is nearly invisible on the upper arm itself (a
         cylinder) but turns the plane the forearm bends in; the upper arm rides along. Default
         :data:`DEFAULT_TWIST_IN_FOREARM` (with the temporal prior ``smooth``).
-    scan : bool, beyond the thesis (off by default: no measured gain yet on bench/tracker.py): before
+    scan : bool, beyond the thesis (default :data:`DEFAULT_SCAN`, with ``forearm_edge_gain``): before
         each forearm search, one batched renderer pass scores a coarse grid around the start
         (:data:`SCAN_GRID_DEG`: elbow +-15 deg x forearm twist +-40 deg) and the search starts from its
         best point when that is clearly better (:data:`SCAN_MARGIN`), against fast twists between
@@ -202,7 +208,7 @@ class TrackOptions:
     score_children: bool = False
     hand_in_forearm: bool = True
     twist_in_forearm: bool = DEFAULT_TWIST_IN_FOREARM
-    scan: bool = False
+    scan: bool = DEFAULT_SCAN
     alt_starts: tuple = DEFAULT_ALT_STARTS
     step_scale: float = 1.0
     torso_check: bool = True

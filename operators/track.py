@@ -89,7 +89,7 @@ class MOCAP_OT_track(bpy.types.Operator):
                                    description="Weight of the edge term: the arm's outline should lie on edges "
                                                "of the frame, a cue the re-learned textures cannot drift "
                                                "(0 = off)")
-    forearm_edge_gain: bpy.props.FloatProperty(name="Forearm edge gain", default=1.0,  # tracker.DEFAULT_FOREARM_EDGE_GAIN
+    forearm_edge_gain: bpy.props.FloatProperty(name="Forearm edge gain", default=2.0,  # tracker.DEFAULT_FOREARM_EDGE_GAIN
                                                min=0.0, max=10.0,
                                                description="The edge term's weight in the forearm searches is the "
                                                            "edge term times this: the forearm and hand outline "

@@ -62,7 +62,8 @@ def test_tracks_both_arms(setup, sample_rig, method):
             assert err[:2].max() < 2.0, (method, fr.frame, s, err)
             assert err[4] < 5.0, (method, fr.frame, s, err)      # forearm twist
         assert set(fr.criterion) == {"upper_arm_l", "upper_arm_r", "forearm_l", "forearm_r"}
-        assert fr.n_evals > 0 and fr.n_evals <= 4 * (250 + 1 + len(opt.alt_starts)) + 10   # + the other starts
+        n_scan = 2 * 15 * opt.scan   # the forearm searches' start grids (SCAN_GRID_DEG)
+        assert fr.n_evals > 0 and fr.n_evals <= 4 * (250 + 1 + len(opt.alt_starts)) + n_scan + 10   # + the other starts
     assert r.n_evals >= sum(f.n_evals for f in res.frames)
 
 
@@ -197,8 +198,9 @@ def test_term_weight_reaches_a_renderer_that_has_the_term(setup, sample_rig, ter
         pass
 
     setattr(WithTerm, setter, lambda self, w: self.log.append((term, w)))
+    # (one weight for every part: the forearm's gain is test_forearm_edge_gain_...)
     opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",),
-                       **{term: value})
+                       forearm_edge_gain=1.0, **{term: value})
     r = WithTerm(sample_rig, cams, poses)
     run(track(r, sample_rig, frame_images(cams, 1), start, opt))
     assert r.log[0] == (term, value) and sum(e[0] == term for e in r.log) == 1
