@@ -235,8 +235,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        step_scale=args.step_scale, score_children=args.score_children,
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
-                       region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain, stills=args.stills,
-                       anchor_detail=args.anchor_detail, alt_starts=args.alt_starts)
+                       region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain,
+                       stills=args.stills, anchor_detail=args.anchor_detail, alt_starts=args.alt_starts)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
                       still_textures=stills),

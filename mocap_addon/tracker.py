@@ -523,12 +523,13 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     if hasattr(renderer, "set_region"):
         renderer.set_region(opt.region)
     edge_weights = {stage: opt.edges * (opt.forearm_edge_gain if stage == "forearm" else 1.0) for stage, _ in stages}
-    edge_now = [None]
+    edge_now = None
 
-    def set_edges(w):   # the renderer's edge weight, set when it changes (per stage: forearm_edge_gain)
-        if hasattr(renderer, "set_edges") and w != edge_now[0]:
+    def set_edges(w):   # the renderer's edge weight, sent when it changes (per stage: forearm_edge_gain)
+        nonlocal edge_now
+        if hasattr(renderer, "set_edges") and w != edge_now:
             renderer.set_edges(w)
-            edge_now[0] = w
+            edge_now = w
 
     set_edges(opt.edges)
     for index, (frame, images) in enumerate(frames):
