@@ -605,21 +605,25 @@ class GPUPartRenderer:
             t = self._targets[key] = _Target(-(-w // 64) * 64, -(-h // 64) * 64)
         return t
 
-    def _data_texture(self, S, shifts, rects):
-        """Bone/tile data texture: (K, 3B + 2 nV) RGBA32F, see gpu_shaders."""
+    def _data_texture(self, S, shifts, rects, occ_top=None):
+        """Bone/tile data texture: (K, 3B + 2 nV) RGBA32F, see gpu_shaders; ``occ_top`` (K, nV, 2): the
+        top-right corner of the scored window in framebuffer px (the moving occluders' clip rectangle)."""
         K, B = S.shape[:2]
         nV = shifts.shape[1]
         d = np.zeros((K, 3 * B + 2 * nV, 4), np.float32)
         d[:, :3 * B] = S[:, :, :3, :].reshape(K, 3 * B, 4)
         d[:, 3 * B::2, :2] = shifts
+        if occ_top is not None:
+            d[:, 3 * B::2, 2:] = occ_top
         d[:, 3 * B + 1::2] = rects
         return float_texture(d)
 
-    def _draw(self, shader, batch, data_tex, vp, roi_size, fb_size, view, K, extra=None):
+    def _draw(self, shader, batch, data_tex, vp, roi_size, fb_size, view, K, extra=None, occluder=False):
         import gpu
 
         shader.uniform_sampler("bones", data_tex)
-        shader.uniform_sampler("atlas", self._atlas)
+        if not occluder:   # the occluder shader samples the data texture only
+            shader.uniform_sampler("atlas", self._atlas)
         shader.uniform_float("viewproj", matrix_to_gpu(vp))
         shader.uniform_float("roi_size", (float(roi_size[0]), float(roi_size[1])))
         shader.uniform_float("fb_size", (float(fb_size[0]), float(fb_size[1])))
@@ -875,7 +879,9 @@ class GPUPartRenderer:
             hi = np.minimum(origin[:, v] + (tw, th), shifts[:, v] + (x1 - x0, y1 - y0))
             empty = np.any(size[:, v] <= 0, axis=1)[:, None]
             rects[:, v] = np.where(empty, 0.0, np.concatenate([lo, hi], axis=1))
-        data = self._data_texture(S, shifts, rects)
+        # the scored window sits at the tile's origin: the moving occluders are clipped to it (their
+        # fragments elsewhere in the tile cannot cover a scored one)
+        data = self._data_texture(S, shifts, rects, origin + size)
         t = self._pass_target("tiles", FW, FH)
         sh = gpu_shaders.get("crit" + self._variant + ("_anchor" if self.anchor is not None else ""),
                              region=self.region_weight, detail=self.anchor_detail if self.anchor is not None else 0.0)
@@ -889,7 +895,7 @@ class GPUPartRenderer:
                 x0, y0, x1, y1 = V["roi"]
                 if V["occ"] is not None:   # moving occluders (not scored): depth only, cheap fragments
                     self._draw(gpu_shaders.get("occ" + self._variant), V["occ"], data, V["vp"],
-                               (x1 - x0, y1 - y0), (FW, FH), v, K)
+                               (x1 - x0, y1 - y0), (FW, FH), v, K, occluder=True)
                 self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
                            {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"],
                             "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,),

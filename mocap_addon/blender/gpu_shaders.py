@@ -6,8 +6,9 @@ Conventions shared with ``gpu_render``:
 
 * Bone data texture ``bones`` (RGBA32F): row ``k`` = hypothesis ``k``; texels ``3 b .. 3 b + 2`` are the
   rows of bone ``b``'s (3 x 4) skinning matrix; texel ``3 B + v`` holds view ``v``'s window shift
-  ``(dx, dy)`` (framebuffer = ROI window coordinates + shift), texel ``3 B + 2 v + 1`` the valid
-  framebuffer rectangle ``(x0, y0, x1, y1)`` of that hypothesis' tile.
+  ``(dx, dy)`` (framebuffer = ROI window coordinates + shift) and in ``zw`` the top-right corner of the
+  scored window in framebuffer px (the moving occluders are clipped to it), texel ``3 B + 2 v + 1``
+  the valid framebuffer rectangle ``(x0, y0, x1, y1)`` of that hypothesis' tile.
 * Atlas texture coordinates ``uvt`` (and ``uvt2`` into ``atlas2``, the anchor texture set's) are
   continuous texel coordinates (texel centre at i + 0.5, GL row 0 = atlas bottom); ``uvt.x < 0``
   selects the per-vertex fallback colour.
@@ -58,10 +59,57 @@ vec3 sample_atlas(vec2 t)
 """
 
 
+_VERT_PLACE = """
+  /* ROI window -> framebuffer window: fb = win + sh.xy ; valid framebuffer rectangle: rect */
+  vec2 s = roi_size / fb_size;
+  c.xy = c.xy * s + c.w * (s - 1.0 + 2.0 * sh.xy / fb_size);
+  gl_Position = c;
+  /* clip to the tile rectangle (framebuffer px): triangles outside it are dropped before setup */
+  vec2 fbw = (c.xy + c.w) * 0.5 * fb_size;  /* framebuffer px times c.w */
+  gl_ClipDistance[0] = fbw.x - rect.x * c.w;
+  gl_ClipDistance[1] = fbw.y - rect.y * c.w;
+  gl_ClipDistance[2] = rect.z * c.w - fbw.x;
+  gl_ClipDistance[3] = rect.w * c.w - fbw.y;
+"""
+"""Placement of a skinned vertex ``c`` (clip space) in its hypothesis' tile, shared by the scored and
+the occluder vertex stages so that both compute bit-identical depths."""
+
+
+def _occluder_info(rigid=False):
+    """The moving occluders of a part search (triangles that move with the searched part but are not
+    scored): depth only, with no varyings and a fragment stage writing zeros, so they cost no texture
+    work or interpolation set-up."""
+    import gpu
+
+    info = gpu.types.GPUShaderCreateInfo()
+    if rigid:
+        info.define("RIGID")
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC4", "bidx")
+    info.vertex_in(2, "VEC4", "bw")
+    info.sampler(0, "FLOAT_2D", "bones")
+    info.push_constant("MAT4", "viewproj")
+    info.push_constant("VEC2", "roi_size")
+    info.push_constant("VEC2", "fb_size")
+    info.push_constant("INT", "view")
+    info.push_constant("INT", "n_bones")
+    info.fragment_out(0, "VEC4", "out_terms")
+    info.vertex_source(_VERT_COMMON + """
+void main()
+{
+  int k = gl_InstanceID;
+  vec3 X = skin_pos(k);
+  vec4 c = viewproj * vec4(X, 1.0);
+  vec4 sh = texelFetch(bones, ivec2(3 * n_bones + 2 * view, k), 0);
+  vec4 rect = texelFetch(bones, ivec2(3 * n_bones + 2 * view + 1, k), 0);
+  rect.zw = min(rect.zw, sh.zw);   /* only the scored window: occluder fragments elsewhere are idle */
+""" + _VERT_PLACE + "}\n")
+    info.fragment_source("void main() { out_terms = vec4(0.0); }\n")
+    return info
+
+
 def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
-    """``mode``: 'static' (z/label + colour outputs), 'crit' (per-pixel criterion terms) or 'occ' (the
-    moving occluders of a part search: the crit vertex stage, a fragment stage writing zeros only, so
-    they fill the depth buffer and cost no texture work);
+    """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
     ``rigid``: skin by the first (dominant) bone only; ``anchor`` ('crit' only): also compare with the
     anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it); ``region``
     ('crit' only): the region term's weight, compiled in (0 = no region term); ``detail`` (with
@@ -126,8 +174,6 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
                 info.define("ANCHOR_DETAIL", f"{float(detail):.6f}")
                 info.define("DETAIL_GAIN", f"{float(DETAIL_GAIN):.6f}")
         info.fragment_out(0, "VEC4", "out_terms")
-    elif mode == "occ":
-        info.fragment_out(0, "VEC4", "out_terms")
     else:
         info.fragment_out(0, "VEC4", "out_zl")
         info.fragment_out(1, "VEC4", "out_color")
@@ -139,16 +185,7 @@ void main()
   vec4 c = viewproj * vec4(X, 1.0);
   vec4 sh = texelFetch(bones, ivec2(3 * n_bones + 2 * view, k), 0);
   vec4 rect = texelFetch(bones, ivec2(3 * n_bones + 2 * view + 1, k), 0);
-  /* ROI window -> framebuffer window: fb = win + sh.xy ; valid framebuffer rectangle: rect */
-  vec2 s = roi_size / fb_size;
-  c.xy = c.xy * s + c.w * (s - 1.0 + 2.0 * sh.xy / fb_size);
-  gl_Position = c;
-  /* clip to the tile rectangle (framebuffer px): triangles outside it are dropped before setup */
-  vec2 fbw = (c.xy + c.w) * 0.5 * fb_size;  /* framebuffer px times c.w */
-  gl_ClipDistance[0] = fbw.x - rect.x * c.w;
-  gl_ClipDistance[1] = fbw.y - rect.y * c.w;
-  gl_ClipDistance[2] = rect.z * c.w - fbw.x;
-  gl_ClipDistance[3] = rect.w * c.w - fbw.y;
+""" + _VERT_PLACE + """
   v_uvt = uvt;
   v_fcol = fcol;
 #ifdef ANCHOR
@@ -214,8 +251,6 @@ void main()
   out_color = vec4(synt, 1.0);
 }
 """
-    if mode == "occ":
-        frag = "void main() { out_terms = vec4(0.0); }\n"
     info.fragment_source(frag)
     return info
 
@@ -291,7 +326,7 @@ _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_i
              "static_rigid": lambda: _puppet_info("static", True), "crit_rigid": lambda: _puppet_info("crit", True),
              "crit_anchor": lambda: _puppet_info("crit", anchor=True),
              "crit_rigid_anchor": lambda: _puppet_info("crit", True, anchor=True),
-             "occ": lambda: _puppet_info("occ"), "occ_rigid": lambda: _puppet_info("occ", True),
+             "occ": lambda: _occluder_info(), "occ_rigid": lambda: _occluder_info(True),
              "reduce": _reduce_info, "flat": _flat_info}
 
 
