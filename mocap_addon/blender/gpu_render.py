@@ -146,6 +146,37 @@ def _top4(weights):
     return idx.astype(np.float32), w.astype(np.float32)
 
 
+def _local_order(tri):
+    """Cache-friendly order of triangles ``tri`` ((F, 3) vertex indices): the triangles sorted by their
+    lowest vertex index, the vertices renumbered in order of first use. Returns (vertex ids (n,) in the
+    new order, (F, 3) int32 indices into them). llvmpipe shades the vertices of a draw through a small
+    cache keyed by index, so nearby triangles sharing nearby indices are shaded once (about 10 % of a
+    batched pass's time, README)."""
+    tri = tri[np.argsort(tri.min(axis=1), kind="stable")]
+    flat = tri.ravel()
+    u, first = np.unique(flat, return_index=True)
+    vid = u[np.argsort(first)]
+    new = np.empty(int(flat.max()) + 1 if len(flat) else 0, np.int64)
+    new[vid] = np.arange(len(vid))
+    return vid, new[flat].reshape(-1, 3).astype(np.int32)
+
+
+def _vertex_buffer(fmt, data):
+    """GPUVertBuf of format ``fmt`` filled from ``data`` {attribute: (n, k) array}."""
+    import gpu
+
+    vbo = gpu.types.GPUVertBuf(fmt, len(next(iter(data.values()))))
+    for k, a in data.items():
+        vbo.attr_fill(k, a)
+    return vbo
+
+
+def _indexed_batch(vbo, idx):
+    import gpu
+
+    return gpu.types.GPUBatch(type="TRIS", buf=vbo, elem=gpu.types.GPUIndexBuf(type="TRIS", seq=idx))
+
+
 class _Target:
     """An offscreen framebuffer with float colour attachments and a depth buffer."""
 
@@ -284,6 +315,9 @@ class GPUPartRenderer:
         for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1), ("uvt", 2), ("fcol", 3), ("uvt2", 2),
                         ("fcol2", 3)):
             self._fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
+        self._geo_fmt = gpu.types.GPUVertFormat()   # the moving occluders': geometry only
+        for name, n in (("pos", 3), ("bidx", 4), ("bw", 4)):
+            self._geo_fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
         self._ibo_cache = {}
         self._targets = {}
         self.textures = None
@@ -293,7 +327,7 @@ class GPUPartRenderer:
         self.edge_weight = 0.0
         self._frame_grad = [None] * len(self.cameras)   # per view, made when the edge term needs it
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
-        self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
+        self._vbo, self._corner, self._vdata = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
         self._frame = None
         self._frame_hp = None
@@ -323,7 +357,8 @@ class GPUPartRenderer:
         """Indexed geometry of one view: a vertex per distinct (mesh vertex, texture source, anchor
         texture source, label), from :attr:`textures` and :attr:`anchor` (either may be None).
 
-        Returns (GPUVertBuf, (F, 3) int32 corner -> buffer index)."""
+        Returns (GPUVertBuf, (F, 3) int32 corner -> buffer index, {attribute: array} of the buffer, on the
+        CPU for the compact part batches)."""
         import gpu
 
         F = self.n_faces
@@ -353,16 +388,11 @@ class GPUPartRenderer:
                     uvt[sel, 1] = self._atlas_row0[j][c] + PAD + h - uv[:, 1] - 0.5
             uvts.append(uvt)
             fcols.append(fcol)
-        vbo = gpu.types.GPUVertBuf(self._fmt, n)
-        vbo.attr_fill("pos", np.ascontiguousarray(self.rig.verts[vid], np.float32))
-        vbo.attr_fill("bidx", np.ascontiguousarray(self._bidx[vid]))
-        vbo.attr_fill("bw", np.ascontiguousarray(self._bw[vid]))
-        vbo.attr_fill("label", (vlab + 1).astype(np.float32))
-        vbo.attr_fill("uvt", uvts[0])
-        vbo.attr_fill("fcol", fcols[0])
-        vbo.attr_fill("uvt2", uvts[1])   # read by the anchor shader variant only
-        vbo.attr_fill("fcol2", fcols[1])
-        return vbo, inv.reshape(F, 3).astype(np.int32)
+        data = {"pos": np.ascontiguousarray(self.rig.verts[vid], np.float32),
+                "bidx": np.ascontiguousarray(self._bidx[vid]), "bw": np.ascontiguousarray(self._bw[vid]),
+                "label": (vlab + 1).astype(np.float32), "uvt": uvts[0], "fcol": fcols[0],
+                "uvt2": uvts[1], "fcol2": fcols[1]}   # uvt2 / fcol2: read by the anchor variant only
+        return _vertex_buffer(self._fmt, data), inv.reshape(F, 3).astype(np.int32), data
 
     def learn_textures(self, images, pose, frame=0, root_offset=None, tol=0.01):
         """Learn (7.4) and install textures from this frame's images at ``pose``; returns the TextureSet.
@@ -511,7 +541,7 @@ class GPUPartRenderer:
         return sums, cnt
 
     def _rebuild_vbos(self):
-        self._vbo, self._corner = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
+        self._vbo, self._corner, self._vdata = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._ibo_cache.clear()  # batches hold the old texture buffers
 
     def _mipmapped_texture(self, atlas):
@@ -579,15 +609,35 @@ class GPUPartRenderer:
     # ------------------------------------------------------------------ batches
     def _batch(self, view, key, faces_sel):
         """Cached GPUBatch over the triangles ``faces_sel`` (index array) for ``view``."""
-        import gpu
-
         ck = (view, key)
         b = self._ibo_cache.get(ck)
         if b is None:
-            idx = np.ascontiguousarray(self._corner[view][np.asarray(faces_sel, np.int64)])
-            ibo = gpu.types.GPUIndexBuf(type="TRIS", seq=idx)
-            b = gpu.types.GPUBatch(type="TRIS", buf=self._vbo[view], elem=ibo)
-            self._ibo_cache[ck] = b
+            b = self._ibo_cache[ck] = _indexed_batch(
+                self._vbo[view], np.ascontiguousarray(self._corner[view][np.asarray(faces_sel, np.int64)]))
+        return b
+
+    def _compact_batch(self, view, key, faces_sel):
+        """Cached GPUBatch of the triangles ``faces_sel`` of ``view`` in their own small vertex buffer,
+        triangles and vertices in cache-friendly order (:func:`_local_order`): for the per-evaluation
+        draws of a part search."""
+        ck = (view, "compact", key)
+        b = self._ibo_cache.get(ck)
+        if b is None:
+            vid, idx = _local_order(self._corner[view][np.asarray(faces_sel, np.int64)])
+            data = {k: np.ascontiguousarray(a[vid]) for k, a in self._vdata[view].items()}
+            b = self._ibo_cache[ck] = _indexed_batch(_vertex_buffer(self._fmt, data), idx)
+        return b
+
+    def _occluder_batch(self, key, faces_sel):
+        """Cached GPUBatch of the moving occluders ``faces_sel`` for the depth-only shader: positions and
+        bone weights only, one vertex per mesh vertex (the same in every view), cache-friendly order."""
+        ck = ("occluders", key)
+        b = self._ibo_cache.get(ck)
+        if b is None:
+            vid, idx = _local_order(self.faces[np.asarray(faces_sel, np.int64)])
+            data = {"pos": np.ascontiguousarray(self.rig.verts[vid], np.float32),
+                    "bidx": np.ascontiguousarray(self._bidx[vid]), "bw": np.ascontiguousarray(self._bw[vid])}
+            b = self._ibo_cache[ck] = _indexed_batch(_vertex_buffer(self._geo_fmt, data), idx)
         return b
 
     def _target(self, key, w, h, n_color=1):
@@ -771,8 +821,8 @@ class GPUPartRenderer:
                   if self._background is not None else self._no_bg)
             views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4), bg=bg,
                               vp=view_projection(cam, self.near, self.far, roi=r),
-                              batch=self._batch(v, ("moving", hash(mov_sc.tobytes())), mov_sc),
-                              occ=(self._batch(v, ("moving", hash(mov_occ.tobytes())), mov_occ)
+                              batch=self._compact_batch(v, hash(mov_sc.tobytes()), mov_sc),
+                              occ=(self._occluder_batch(hash(mov_occ.tobytes()), mov_occ)
                                    if len(mov_occ) else None)))
         # the static batch key is per renderer; drop it so the next part re-creates its IBO
         for v in range(len(self.cameras)):
