@@ -212,7 +212,7 @@ def subtree(bone_parents, bones) -> np.ndarray:
     return inside
 
 
-def batched_skinning(rig, pose, poses, moving, root_offset=None, G0=None, inv_rest=None) -> np.ndarray:
+def batched_skinning(rig, pose, poses, moving, root_offset=None, G0=None, inv_rest=None, rest=None) -> np.ndarray:
     """Skinning matrices of the moving bones for ``K`` hypotheses, vectorised over ``K``.
 
     Parameters
@@ -222,8 +222,9 @@ def batched_skinning(rig, pose, poses, moving, root_offset=None, G0=None, inv_re
     poses : (K, B, 3, 3) hypotheses.
     moving : (B,) bool from :func:`subtree`.
     root_offset : (4, 4) optional.
-    G0, inv_rest : (B, 4, 4) optional caches of ``forward_kinematics(rig, pose, root_offset)`` and
-        ``inv(rest_matrices(rig))`` (saves their cost when called per evaluation).
+    G0, inv_rest, rest : (B, 4, 4) optional caches of ``forward_kinematics(rig, pose, root_offset)``,
+        ``inv(rest_matrices(rig))`` and ``rest_matrices(rig)`` (saves their cost when called per
+        evaluation).
 
     Returns
     -------
@@ -233,7 +234,7 @@ def batched_skinning(rig, pose, poses, moving, root_offset=None, G0=None, inv_re
 
     poses = np.asarray(poses, dtype=np.float64)
     K, B = poses.shape[:2]
-    rest = rest_matrices(rig)
+    rest = rest_matrices(rig) if rest is None else rest
     inv_rest = np.linalg.inv(rest) if inv_rest is None else inv_rest
     G0 = forward_kinematics(rig, pose, root_offset) if G0 is None else G0
     G = np.broadcast_to(G0, (K, B, 4, 4)).copy()

@@ -334,7 +334,8 @@ class GPUPartRenderer:
         self._background, self._bg_params = None, _BG_OFF
         self._no_bg = float_texture(np.zeros((1, 1, 4), np.float32))
         self._part = None
-        self._inv_rest = np.linalg.inv(rest_matrices(rig))
+        self._rest = rest_matrices(rig)
+        self._inv_rest = np.linalg.inv(self._rest)
         quad = gpu.types.GPUVertFormat()
         quad.attr_add(id="pos", comp_type="F32", len=2, fetch_mode="FLOAT")
         qv = gpu.types.GPUVertBuf(quad, 4)
@@ -674,7 +675,7 @@ class GPUPartRenderer:
         shader.uniform_sampler("bones", data_tex)
         if not occluder:   # the occluder shader samples the data texture only
             shader.uniform_sampler("atlas", self._atlas)
-        shader.uniform_float("viewproj", matrix_to_gpu(vp))
+        shader.uniform_float("viewproj", matrix_to_gpu(vp) if isinstance(vp, np.ndarray) else vp)
         shader.uniform_float("roi_size", (float(roi_size[0]), float(roi_size[1])))
         shader.uniform_float("fb_size", (float(fb_size[0]), float(fb_size[1])))
         shader.uniform_int("view", view)
@@ -819,8 +820,9 @@ class GPUPartRenderer:
             real4 = np.concatenate([real, alpha], axis=2)
             bg = (float_texture(np.ascontiguousarray(self._background[v][y0:y1, x0:x1][::-1]))
                   if self._background is not None else self._no_bg)
+            vp = view_projection(cam, self.near, self.far, roi=r)
             views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4), bg=bg,
-                              vp=view_projection(cam, self.near, self.far, roi=r),
+                              vp=vp, vp_gpu=matrix_to_gpu(vp),
                               batch=self._compact_batch(v, hash(mov_sc.tobytes()), mov_sc),
                               occ=(self._occluder_batch(hash(mov_occ.tobytes()), mov_occ)
                                    if len(mov_occ) else None)))
@@ -832,7 +834,8 @@ class GPUPartRenderer:
                           n_static_faces=len(stat_faces),
                           # (nV, 3, 4) K [R | t] (ideal pinhole, as rendered) and (nV, 4) ROIs for _windows
                           proj=np.stack([c.K @ np.c_[c.R, c.t] for c in self.cameras]),
-                          rois=np.array([v["roi"] for v in views], np.float64))
+                          rois=np.array([v["roi"] for v in views], np.float64),
+                          roi_px=np.array([v["roi"] for v in views], np.int64))
         gpu.state.depth_test_set("NONE")
 
     def _sphere_roi(self, cam, centre, radius):
@@ -896,15 +899,15 @@ class GPUPartRenderer:
         P = self._part
         K, nV = len(poses), len(self.cameras)
         S = batched_skinning(self.rig, P["pose"], poses, P["moving"], P["root_offset"], G0=P["G0"],
-                             inv_rest=self._inv_rest)
+                             inv_rest=self._inv_rest, rest=self._rest)
         win = self._windows(S)
         # window origins aligned to ALIGN px (relative to the ROI's bottom-left, itself aligned to the
         # image) keep the fragment quads/blocks, hence mipmap LOD, identical whatever tile a hypothesis
         # lands in (batched == single == full-frame render)
-        for v in range(nV):
-            x0, y0, x1, y1 = P["views"][v]["roi"]
-            win[:, v, 0] -= (win[:, v, 0] - x0) % ALIGN
-            win[:, v, 3] += (y1 - win[:, v, 3]) % ALIGN
+        roi = P["roi_px"]   # (nV, 4) int (x0, y0, x1, y1)
+        rx0, ry1 = roi[:, 0], roi[:, 3]
+        win[..., 0] -= (win[..., 0] - rx0) % ALIGN
+        win[..., 3] += (ry1 - win[..., 3]) % ALIGN
         size = win[..., 2:] - win[..., :2]
         tw = int(max(1, size[..., 0].max()))
         th = int(max(1, size[..., 1].max()))
@@ -915,20 +918,14 @@ class GPUPartRenderer:
         FW, FH = ncols * tw, nrows * th
         tile = np.arange(n_tiles)
         origin = np.stack([(tile % ncols) * tw, (tile // ncols) * th], axis=1).reshape(nV, K, 2).transpose(1, 0, 2)
-        shifts = np.zeros((K, nV, 2))
-        rects = np.zeros((K, nV, 4))
-        for v in range(nV):
-            x0, y0, x1, y1 = P["views"][v]["roi"]
-            # window origin in ROI-GL coordinates (bottom-left): x = wx0 - x0, y = y1 - wy1 (the tile's
-            # top edge sits on the window's top; tiles are taller than any window)
-            gx = win[:, v, 0] - x0
-            gy = y1 - win[:, v, 3]
-            shifts[:, v, 0] = origin[:, v, 0] - gx
-            shifts[:, v, 1] = origin[:, v, 1] - gy
-            lo = np.maximum(origin[:, v], shifts[:, v])
-            hi = np.minimum(origin[:, v] + (tw, th), shifts[:, v] + (x1 - x0, y1 - y0))
-            empty = np.any(size[:, v] <= 0, axis=1)[:, None]
-            rects[:, v] = np.where(empty, 0.0, np.concatenate([lo, hi], axis=1))
+        # window origin in ROI-GL coordinates (bottom-left): x = wx0 - x0, y = y1 - wy1 (the window's
+        # bottom-left lands on the tile's origin; tiles are at least as large as any window)
+        shifts = np.stack([origin[..., 0] - (win[..., 0] - rx0), origin[..., 1] - (ry1 - win[..., 3])],
+                          axis=2).astype(np.float64)   # (K, nV, 2)
+        lo = np.maximum(origin, shifts)
+        hi = np.minimum(origin + (tw, th), shifts + (roi[:, 2:] - roi[:, :2]))
+        empty = np.any(size <= 0, axis=2)[..., None]
+        rects = np.where(empty, 0.0, np.concatenate([lo, hi], axis=2))   # (K, nV, 4)
         # the scored window sits at the tile's origin: the moving occluders are clipped to it (their
         # fragments elsewhere in the tile cannot cover a scored one)
         data = self._data_texture(S, shifts, rects, origin + size)
@@ -944,9 +941,9 @@ class GPUPartRenderer:
                 V = P["views"][v]
                 x0, y0, x1, y1 = V["roi"]
                 if V["occ"] is not None:   # moving occluders (not scored): depth only, cheap fragments
-                    self._draw(gpu_shaders.get("occ" + self._variant), V["occ"], data, V["vp"],
+                    self._draw(gpu_shaders.get("occ" + self._variant), V["occ"], data, V["vp_gpu"],
                                (x1 - x0, y1 - y0), (FW, FH), v, K, occluder=True)
-                self._draw(sh, V["batch"], data, V["vp"], (x1 - x0, y1 - y0), (FW, FH), v, K,
+                self._draw(sh, V["batch"], data, V["vp_gpu"], (x1 - x0, y1 - y0), (FW, FH), v, K,
                            {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"],
                             "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,),
                             **({"atlas2": self._anchor_atlas} if self.anchor is not None else {})})
