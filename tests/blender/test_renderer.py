@@ -254,6 +254,23 @@ def test_moving_occluders_hide_the_searched_part(rig):
     assert folded < 0.75 * straight and away > 0.9 * straight, fast.visible
 
 
+def test_part_batches_keep_every_triangle_in_cache_friendly_order():
+    """The part-search batches' reordering (:func:`gpu_render._local_order`) keeps every triangle with
+    its winding, sorted by lowest vertex, and numbers the vertices in order of first use (so the
+    indices a draw walks through grow steadily instead of jumping across the mesh)."""
+    from mocap_addon.blender.gpu_render import _local_order
+
+    rng = np.random.default_rng(0)
+    tri = np.array([rng.choice(500, 3, replace=False) for _ in range(300)])
+    vid, idx = _local_order(tri)
+    back = vid[idx]   # original vertex ids, new order
+    key = lambda t: sorted(tuple(np.roll(r, -int(np.argmin(r)))) for r in t)  # noqa: E731  (winding kept)
+    assert key(back) == key(tri)
+    assert np.all(np.diff(back.min(axis=1)) >= 0)
+    first = np.unique(idx.ravel(), return_index=True)[1]
+    assert np.all(np.diff(first) > 0) and idx.max() == len(vid) - 1 == len(np.unique(tri)) - 1
+
+
 def test_gpu_matches_numpy_reference(rig):
     """Same triangles, textures and hypotheses: the GPU criterion equals the CPU reference renderer's
     (up to rasterisation tie rules on shared edges)."""
