@@ -59,6 +59,18 @@ vec3 sample_atlas(vec2 t)
 """
 
 
+_VERT_HEAD = """
+void main()
+{
+  int k = gl_InstanceID;
+  vec3 X = skin_pos(k);
+  vec4 c = viewproj * vec4(X, 1.0);
+  vec4 sh = texelFetch(bones, ivec2(3 * n_bones + 2 * view, k), 0);
+  vec4 rect = texelFetch(bones, ivec2(3 * n_bones + 2 * view + 1, k), 0);
+"""
+"""Start of the puppet vertex stages' ``main``: hypothesis ``k``'s skinned vertex ``c`` (clip space), its
+window shift ``sh`` and tile rectangle ``rect`` (module docstring)."""
+
 _VERT_PLACE = """
   /* ROI window -> framebuffer window: fb = win + sh.xy ; valid framebuffer rectangle: rect */
   vec2 s = roi_size / fb_size;
@@ -75,13 +87,9 @@ _VERT_PLACE = """
 the occluder vertex stages so that both compute bit-identical depths."""
 
 
-def _occluder_info(rigid=False):
-    """The moving occluders of a part search (triangles that move with the searched part but are not
-    scored): depth only, with no varyings and a fragment stage writing zeros, so they cost no texture
-    work or interpolation set-up."""
-    import gpu
-
-    info = gpu.types.GPUShaderCreateInfo()
+def _puppet_inputs(info, rigid):
+    """The inputs every puppet shader declares: skinning attributes, the bone/tile data texture and the
+    placement push constants (``_VERT_HEAD``, ``_VERT_PLACE``)."""
     if rigid:
         info.define("RIGID")
     info.vertex_in(0, "VEC3", "pos")
@@ -93,15 +101,18 @@ def _occluder_info(rigid=False):
     info.push_constant("VEC2", "fb_size")
     info.push_constant("INT", "view")
     info.push_constant("INT", "n_bones")
+
+
+def _occluder_info(rigid=False):
+    """The moving occluders of a part search (triangles that move with the searched part but are not
+    scored): depth only, with no varyings and a fragment stage writing zeros, so they cost no texture
+    work or interpolation set-up."""
+    import gpu
+
+    info = gpu.types.GPUShaderCreateInfo()
+    _puppet_inputs(info, rigid)
     info.fragment_out(0, "VEC4", "out_terms")
-    info.vertex_source(_VERT_COMMON + """
-void main()
-{
-  int k = gl_InstanceID;
-  vec3 X = skin_pos(k);
-  vec4 c = viewproj * vec4(X, 1.0);
-  vec4 sh = texelFetch(bones, ivec2(3 * n_bones + 2 * view, k), 0);
-  vec4 rect = texelFetch(bones, ivec2(3 * n_bones + 2 * view + 1, k), 0);
+    info.vertex_source(_VERT_COMMON + _VERT_HEAD + """
   rect.zw = min(rect.zw, sh.zw);   /* only the scored window: occluder fragments elsewhere are idle */
 """ + _VERT_PLACE + "}\n")
     info.fragment_source("void main() { out_terms = vec4(0.0); }\n")
@@ -130,13 +141,9 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
     iface.flat("VEC4", "v_rect")
     iface.flat("VEC2", "v_shift")
     info = gpu.types.GPUShaderCreateInfo()
-    if rigid:
-        info.define("RIGID")
+    _puppet_inputs(info, rigid)
     if anchor:
         info.define("ANCHOR")
-    info.vertex_in(0, "VEC3", "pos")
-    info.vertex_in(1, "VEC4", "bidx")
-    info.vertex_in(2, "VEC4", "bw")
     info.vertex_in(3, "FLOAT", "label")
     info.vertex_in(4, "VEC2", "uvt")
     info.vertex_in(5, "VEC3", "fcol")
@@ -144,13 +151,7 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
         info.vertex_in(6, "VEC2", "uvt2")
         info.vertex_in(7, "VEC3", "fcol2")
     info.vertex_out(iface)
-    info.sampler(0, "FLOAT_2D", "bones")
     info.sampler(1, "FLOAT_2D", "atlas")
-    info.push_constant("MAT4", "viewproj")
-    info.push_constant("VEC2", "roi_size")
-    info.push_constant("VEC2", "fb_size")
-    info.push_constant("INT", "view")
-    info.push_constant("INT", "n_bones")
     if mode == "crit":
         info.sampler(2, "FLOAT_2D", "static_zl")
         info.sampler(3, "FLOAT_2D", "real")
@@ -177,15 +178,7 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
     else:
         info.fragment_out(0, "VEC4", "out_zl")
         info.fragment_out(1, "VEC4", "out_color")
-    info.vertex_source(_VERT_COMMON + """
-void main()
-{
-  int k = gl_InstanceID;
-  vec3 X = skin_pos(k);
-  vec4 c = viewproj * vec4(X, 1.0);
-  vec4 sh = texelFetch(bones, ivec2(3 * n_bones + 2 * view, k), 0);
-  vec4 rect = texelFetch(bones, ivec2(3 * n_bones + 2 * view + 1, k), 0);
-""" + _VERT_PLACE + """
+    info.vertex_source(_VERT_COMMON + _VERT_HEAD + _VERT_PLACE + """
   v_uvt = uvt;
   v_fcol = fcol;
 #ifdef ANCHOR
