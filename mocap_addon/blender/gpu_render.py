@@ -43,7 +43,7 @@ from ..mesh_lod import cluster_faces, rigid_groups, simplify_faces
 from ..skeleton import forward_kinematics, rest_matrices, skin, skinning_matrices
 from ..texture import learn_textures, px_per_m
 from . import gpu_shaders
-from .gpu_util import buffer_to_numpy, float_texture, init_gpu, matrix_to_gpu, view_projection
+from .gpu_util import float_texture, init_gpu, matrix_to_gpu, view_projection
 
 EMPTY_Z = 1e30
 ALIGN = 8
@@ -150,7 +150,7 @@ def _local_order(tri):
     """Cache-friendly order of triangles ``tri`` ((F, 3) vertex indices): the triangles sorted by their
     lowest vertex index, the vertices renumbered in order of first use. Returns (vertex ids (n,) in the
     new order, (F, 3) int32 indices into them). llvmpipe shades the vertices of a draw through a small
-    cache keyed by index, so nearby triangles sharing nearby indices are shaded once (about 10 % of a
+    cache keyed by index, so nearby triangles sharing nearby indices are shaded once (about 13 % of a
     batched pass's time, README)."""
     tri = tri[np.argsort(tri.min(axis=1), kind="stable")]
     flat = tri.ravel()
@@ -360,8 +360,6 @@ class GPUPartRenderer:
 
         Returns (GPUVertBuf, (F, 3) int32 corner -> buffer index, {attribute: array} of the buffer, on the
         CPU for the compact part batches)."""
-        import gpu
-
         F = self.n_faces
         sets = (self.textures, self.anchor)
         src = [np.full(F, -1) if ts is None else ts.sources(view) for ts in sets]
