@@ -830,9 +830,8 @@ class GPUPartRenderer:
         self._part = dict(pose=pose, moving=moving, G0=forward_kinematics(rig, pose, root_offset), mask_bits=mask_bits, boxes=boxes, box_bones=used,
                           views=views, root_offset=root_offset, n_moving_faces=len(mov_faces),
                           n_static_faces=len(stat_faces),
-                          # (nV, 3, 4) K [R | t] (ideal pinhole, as rendered) and (nV, 4) ROIs for _windows
+                          # (nV, 3, 4) K [R | t] (ideal pinhole, as rendered) and (nV, 4) int ROIs (x0, y0, x1, y1)
                           proj=np.stack([c.K @ np.c_[c.R, c.t] for c in self.cameras]),
-                          rois=np.array([v["roi"] for v in views], np.float64),
                           roi_px=np.array([v["roi"] for v in views], np.int64))
         gpu.state.depth_test_set("NONE")
 
@@ -863,7 +862,7 @@ class GPUPartRenderer:
         Sb = S[:, P["box_bones"]]  # (K, nb, 4, 4)
         X = np.einsum("kbij,bcj->kbci", Sb[:, :, :3, :3], boxes) + Sb[:, :, None, :3, 3]
         X = X.reshape(K, -1, 3)
-        Pm, roi = P["proj"], P["rois"]  # all views at once
+        Pm, roi = P["proj"], P["roi_px"]  # all views at once
         h = np.einsum("vij,knj->kvni", Pm[:, :, :3], X) + Pm[None, :, None, :, 3]  # (K, nV, n, 3)
         z = h[..., 2]
         bad = np.any(z <= self.near, axis=2)  # (K, nV): a corner behind the camera -> whole ROI
