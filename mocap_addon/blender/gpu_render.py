@@ -171,6 +171,13 @@ def _vertex_buffer(fmt, data):
     return vbo
 
 
+def _ordered_batch(fmt, data, tri):
+    """GPUBatch of triangles ``tri`` ((F, 3) indices into the rows of ``data`` {attribute: array}) in a
+    vertex buffer of its own holding only the vertices they use, in :func:`_local_order`."""
+    vid, idx = _local_order(tri)
+    return _indexed_batch(_vertex_buffer(fmt, {k: np.ascontiguousarray(a[vid]) for k, a in data.items()}), idx)
+
+
 def _indexed_batch(vbo, idx):
     import gpu
 
@@ -319,6 +326,8 @@ class GPUPartRenderer:
         for name, n in (("pos", 3), ("bidx", 4), ("bw", 4)):
             self._geo_fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
         self._ibo_cache = {}
+        self._occ_cache = {}   # the moving occluders' batches (geometry only, see _occluder_batch)
+        self._geo_data = {"pos": np.ascontiguousarray(rig.verts, np.float32), "bidx": bidx, "bw": bw}
         self._targets = {}
         self.textures = None
         self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
@@ -616,27 +625,23 @@ class GPUPartRenderer:
         return b
 
     def _compact_batch(self, view, key, faces_sel):
-        """Cached GPUBatch of the triangles ``faces_sel`` of ``view`` in their own small vertex buffer,
-        triangles and vertices in cache-friendly order (:func:`_local_order`): for the per-evaluation
-        draws of a part search."""
+        """Cached GPUBatch of the triangles ``faces_sel`` of ``view`` in their own small vertex buffer
+        (:func:`_ordered_batch`): the scored triangles of a part search. Dropped with the textures."""
         ck = (view, "compact", key)
         b = self._ibo_cache.get(ck)
         if b is None:
-            vid, idx = _local_order(self._corner[view][np.asarray(faces_sel, np.int64)])
-            data = {k: np.ascontiguousarray(a[vid]) for k, a in self._vdata[view].items()}
-            b = self._ibo_cache[ck] = _indexed_batch(_vertex_buffer(self._fmt, data), idx)
+            b = self._ibo_cache[ck] = _ordered_batch(
+                self._fmt, self._vdata[view], self._corner[view][np.asarray(faces_sel, np.int64)])
         return b
 
     def _occluder_batch(self, key, faces_sel):
         """Cached GPUBatch of the moving occluders ``faces_sel`` for the depth-only shader: positions and
-        bone weights only, one vertex per mesh vertex (the same in every view), cache-friendly order."""
-        ck = ("occluders", key)
-        b = self._ibo_cache.get(ck)
+        bone weights only, one vertex per mesh vertex (the same in every view, whatever the textures,
+        so kept when they are refreshed)."""
+        b = self._occ_cache.get(key)
         if b is None:
-            vid, idx = _local_order(self.faces[np.asarray(faces_sel, np.int64)])
-            data = {"pos": np.ascontiguousarray(self.rig.verts[vid], np.float32),
-                    "bidx": np.ascontiguousarray(self._bidx[vid]), "bw": np.ascontiguousarray(self._bw[vid])}
-            b = self._ibo_cache[ck] = _indexed_batch(_vertex_buffer(self._geo_fmt, data), idx)
+            b = self._occ_cache[key] = _ordered_batch(self._geo_fmt, self._geo_data,
+                                                      self.faces[np.asarray(faces_sel, np.int64)])
         return b
 
     def _target(self, key, w, h, n_color=1):
@@ -818,9 +823,8 @@ class GPUPartRenderer:
             real4 = np.concatenate([real, alpha], axis=2)
             bg = (float_texture(np.ascontiguousarray(self._background[v][y0:y1, x0:x1][::-1]))
                   if self._background is not None else self._no_bg)
-            vp = view_projection(cam, self.near, self.far, roi=r)
             views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4), bg=bg,
-                              vp=vp, vp_gpu=matrix_to_gpu(vp),
+                              vp_gpu=matrix_to_gpu(view_projection(cam, self.near, self.far, roi=r)),
                               batch=self._compact_batch(v, hash(mov_sc.tobytes()), mov_sc),
                               occ=(self._occluder_batch(hash(mov_occ.tobytes()), mov_occ)
                                    if len(mov_occ) else None)))
