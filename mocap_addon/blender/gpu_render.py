@@ -795,13 +795,17 @@ class GPUPartRenderer:
         # only the scored (mask) triangles need pixels: occluders matter only where they cover them
         scored = mov_faces[in_mask[mov_faces]]
         mv = np.unique(self.faces[scored if len(scored) else mov_faces])
-        used = np.unique(self._bidx[mv][self._bw[mv] > 0].astype(np.int64))
-        boxes = []
-        for b in used:
-            sel = mv[np.any((self._bidx[mv] == b) & (self._bw[mv] > 0), axis=1)]
-            lo, hi = rig.verts[sel].min(0), rig.verts[sel].max(0)
-            boxes.append(np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T)
-        boxes = np.array(boxes) if boxes else np.zeros((0, 8, 3))
+        # (with rigid skinning the vertices' dominant bones only: the shader moves a vertex by that bone
+        # alone; with linear blending every weighted bone: a blended vertex lies in the hull of its
+        # bones' boxes), as homogeneous corners (nb, 4, 8)
+        b_of = self._bidx[mv].astype(np.int64)
+        b_of = b_of[:, :1] if self.rigid else np.where(self._bw[mv] > 0, b_of, -1)
+        used = np.unique(b_of[b_of >= 0])
+        boxes = np.zeros((len(used), 4, 8))
+        for i, own in enumerate(np.any(b_of[:, :, None] == used, axis=1).T):
+            X = rig.verts[mv[own]]
+            boxes[i, :3] = np.array(np.meshgrid(*zip(X.min(0), X.max(0)), indexing="ij")).reshape(3, -1)
+        boxes[:, 3] = 1.0
         # reachable sphere around the first search bone's head
         G = S0 @ np.concatenate([np.c_[rig.bone_heads, np.ones(rig.n_bones)][:, :, None]], axis=0)
         centre = G[search_bones[0], :3, 0]
@@ -860,22 +864,19 @@ class GPUPartRenderer:
         """Per hypothesis and view image windows (K, nV, 4) int (x0, y0, x1, y1), clipped to the ROI."""
         P = self._part
         K, nV = len(S), len(self.cameras)
-        boxes = P["boxes"]
+        boxes = P["boxes"]   # (nb, 4, 8) homogeneous rest-space corners, one box per bone
         if len(boxes) == 0:
             return np.zeros((K, nV, 4), np.int64)
-        Sb = S[:, P["box_bones"]]  # (K, nb, 4, 4)
-        X = np.einsum("kbij,bcj->kbci", Sb[:, :, :3, :3], boxes) + Sb[:, :, None, :3, 3]
-        X = X.reshape(K, -1, 3)
-        Pm, roi = P["proj"], P["roi_px"]  # all views at once
-        h = np.einsum("vij,knj->kvni", Pm[:, :, :3], X) + Pm[None, :, None, :, 3]  # (K, nV, n, 3)
-        z = h[..., 2]
-        bad = np.any(z <= self.near, axis=2)  # (K, nV): a corner behind the camera -> whole ROI
-        uv = h[..., :2] / np.where(z > self.near, z, 1.0)[..., None]
-        lo = np.floor(uv.min(axis=2)) - 1
-        hi = np.ceil(uv.max(axis=2)) + 2
-        out = np.concatenate([lo, hi], axis=2)
-        out = np.where(bad[..., None], roi[None], out)
-        out = np.clip(out, roi[None, :, [0, 1, 0, 1]], roi[None, :, [2, 3, 2, 3]])
+        # corners skinned by their bone and projected into all views at once: (K, nV, 3, nb * 8)
+        h = ((P["proj"][None, :, None] @ S[:, None, P["box_bones"]]) @ boxes).transpose(0, 1, 3, 2, 4)
+        h = h.reshape(K, nV, 3, -1)
+        z = h[:, :, 2:]
+        uv = h[:, :, :2] / np.where(z > self.near, z, 1.0)
+        out = np.concatenate([np.floor(uv.min(axis=3)) - 1, np.ceil(uv.max(axis=3)) + 2], axis=2)
+        roi = P["roi_px"]
+        if z.min() <= self.near:   # a corner behind the camera: the whole ROI
+            out = np.where(np.any(z[:, :, 0] <= self.near, axis=2)[..., None], roi[None], out)
+        out = np.minimum(np.maximum(out, roi[None, :, [0, 1, 0, 1]]), roi[None, :, [2, 3, 2, 3]])
         return out.astype(np.int64)
 
     def evaluate(self, poses) -> EvalResult:
