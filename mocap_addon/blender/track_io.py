@@ -234,8 +234,12 @@ def still_views(scene, arm_obj):
         return [], (f"rig {arm_obj.name!r} was not built from the capture photos (build-model): the anchor does "
                     "not use the stills' texture")
     st = getattr(scene, "mocap", None)
+    if st is None:   # the bpy module without register(): the views' settings are unreadable
+        return [], ("the extension is not registered in this process (scene.mocap is missing), so the "
+                    "calibrated views' photos cannot be read: the anchor does not use the stills' texture; "
+                    "call mocap_addon.register() first or run through batch.py")
     out = []
-    for v in (st.views if st is not None else ()):
+    for v in st.views:
         if v.camera is None or not v.calibrated:
             continue
         # the camera's background image first: Blender remaps its relative path when the .blend is
@@ -459,7 +463,10 @@ def track_in_scene(scene, take, method=None, frame_range=None, apply_to_generic=
     generic = None
     if apply_to_generic:
         st = getattr(scene, "mocap", None)
-        generic = getattr(st, "armature", None) if st is not None else None
+        if st is None:
+            raise MocapError("--apply-to-generic: the extension is not registered in this process (scene.mocap "
+                             "is missing); call mocap_addon.register() first or run through batch.py")
+        generic = getattr(st, "armature", None)
         if generic is None:
             raise MocapError("--apply-to-generic: the scene names no generic rig (Model panel)")
 

@@ -200,3 +200,19 @@ def test_track_in_scene_cli_entry(world):
     assert set(tr["frames"][0]["angles_deg"]) == {"l", "r"} and "prepose" in tr
     with pytest.raises(MocapError, match="method"):
         tio.track_in_scene(scene, _take(world), method="bfgs")
+
+
+def test_stills_say_why_when_the_extension_is_not_registered():
+    """With the bpy module and no ``register()`` a scene has no ``mocap`` settings: the stills cannot be
+    found, and the warning says that (not that the photos are missing), and how to fix it."""
+    class Rig:
+        name = "Subject"
+
+        def get(self, key):
+            return "subject" if key == "mocap_generated" else None
+
+    class Scene:   # what an unregistered process sees: no ``mocap`` attribute
+        pass
+
+    stills, warn = track_io.still_views(Scene(), Rig())
+    assert stills == [] and "not registered" in warn and "register()" in warn
