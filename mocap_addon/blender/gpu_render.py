@@ -792,12 +792,12 @@ class GPUPartRenderer:
         S0 = skinning_matrices(rig, pose, root_offset)
         posed = skin(rig, pose, rigid=self.rigid, root_offset=root_offset)
         # bone boxes for per-hypothesis windows: rest-space AABB of the scored corners each bone drives
-        # only the scored (mask) triangles need pixels: occluders matter only where they cover them
-        scored = mov_faces[in_mask[mov_faces]]
-        mv = np.unique(self.faces[scored if len(scored) else mov_faces])
         # (with rigid skinning the vertices' dominant bones only: the shader moves a vertex by that bone
         # alone; with linear blending every weighted bone: a blended vertex lies in the hull of its
-        # bones' boxes), as homogeneous corners (nb, 4, 8)
+        # bones' boxes), as homogeneous corners (nb, 4, 8); only the scored (mask) triangles need
+        # pixels: occluders matter only where they cover them
+        scored = mov_faces[in_mask[mov_faces]]
+        mv = np.unique(self.faces[scored if len(scored) else mov_faces])
         b_of = self._bidx[mv].astype(np.int64)
         b_of = b_of[:, :1] if self.rigid else np.where(self._bw[mv] > 0, b_of, -1)
         used = np.unique(b_of[b_of >= 0])

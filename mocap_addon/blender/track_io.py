@@ -237,7 +237,7 @@ def still_views(scene, arm_obj):
     if st is None:   # the bpy module without register(): the views' settings are unreadable
         return [], ("the extension is not registered in this process (scene.mocap is missing), so the "
                     "calibrated views' photos cannot be read: the anchor does not use the stills' texture; "
-                    "call mocap_addon.register() first or run through batch.py")
+                    "call mocap_addon.blender.batch.ensure_registered() first, or run through batch.py")
     out = []
     for v in st.views:
         if v.camera is None or not v.calibrated:
@@ -464,8 +464,9 @@ def track_in_scene(scene, take, method=None, frame_range=None, apply_to_generic=
     if apply_to_generic:
         st = getattr(scene, "mocap", None)
         if st is None:
-            raise MocapError("--apply-to-generic: the extension is not registered in this process (scene.mocap "
-                             "is missing); call mocap_addon.register() first or run through batch.py")
+            raise MocapError("--apply-to-generic: the extension is not registered in this process (scene.mocap is "
+                             "missing); call mocap_addon.blender.batch.ensure_registered() first, or run through "
+                             "batch.py")
         generic = getattr(st, "armature", None)
         if generic is None:
             raise MocapError("--apply-to-generic: the scene names no generic rig (Model panel)")

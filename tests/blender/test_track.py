@@ -215,4 +215,4 @@ def test_stills_say_why_when_the_extension_is_not_registered():
         pass
 
     stills, warn = track_io.still_views(Scene(), Rig())
-    assert stills == [] and "not registered" in warn and "register()" in warn
+    assert stills == [] and "not registered" in warn and "ensure_registered()" in warn
