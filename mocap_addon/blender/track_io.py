@@ -224,6 +224,12 @@ def prepare(take, scene=None, options: TrackOptions | None = None, fps=None) -> 
                        rig=rig, sides=sides, options=opt, stills=stills, warnings=[warn] if warn else [])
 
 
+UNREGISTERED = "the extension is not registered in this process (scene.mocap is missing)"
+REGISTER_HINT = "call mocap_addon.blender.batch.ensure_registered() first, or run through batch.py"
+"""What tracking says where it needs the scene's settings in a process that has not registered them
+(the bpy module without ``register()``)."""
+
+
 def still_views(scene, arm_obj):
     """The calibrated stills whose photos the subject model was built from: (list of (Camera, path),
     warning or None).
@@ -235,9 +241,8 @@ def still_views(scene, arm_obj):
                     "not use the stills' texture")
     st = getattr(scene, "mocap", None)
     if st is None:   # the bpy module without register(): the views' settings are unreadable
-        return [], ("the extension is not registered in this process (scene.mocap is missing), so the "
-                    "calibrated views' photos cannot be read: the anchor does not use the stills' texture; "
-                    "call mocap_addon.blender.batch.ensure_registered() first, or run through batch.py")
+        return [], (f"{UNREGISTERED}, so the calibrated views' photos cannot be read: the anchor does not use "
+                    f"the stills' texture; {REGISTER_HINT}")
     out = []
     for v in st.views:
         if v.camera is None or not v.calibrated:
@@ -464,9 +469,7 @@ def track_in_scene(scene, take, method=None, frame_range=None, apply_to_generic=
     if apply_to_generic:
         st = getattr(scene, "mocap", None)
         if st is None:
-            raise MocapError("--apply-to-generic: the extension is not registered in this process (scene.mocap is "
-                             "missing); call mocap_addon.blender.batch.ensure_registered() first, or run through "
-                             "batch.py")
+            raise MocapError(f"--apply-to-generic: {UNREGISTERED}; {REGISTER_HINT}")
         generic = getattr(st, "armature", None)
         if generic is None:
             raise MocapError("--apply-to-generic: the scene names no generic rig (Model panel)")
