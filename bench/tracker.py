@@ -236,7 +236,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
                        region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain,
-                       stills=args.stills, anchor_detail=args.anchor_detail, alt_starts=args.alt_starts)
+                       edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail, alt_starts=args.alt_starts)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
                       still_textures=stills),
@@ -307,6 +307,9 @@ def main(argv=None):
     ap.add_argument("--forearm-edge-gain", type=float, default=None,
                     help="gain of the edge term in the forearm searches (TrackOptions.forearm_edge_gain; default "
                          "the tracker's DEFAULT_FOREARM_EDGE_GAIN; 1 = the same weight as the upper arm's)")
+    ap.add_argument("--edge-visibility", action=argparse.BooleanOptionalAction, default=None,
+                    help="weigh the edge term by the searched part's visible share (TrackOptions.edge_visibility; "
+                         "default the tracker's)")
     ap.add_argument("--stills", default=None, choices=("fallback", "first", "off"),
                     help="how the anchor uses the capture stills' texture (TrackOptions.stills; default the "
                          "tracker's DEFAULT_STILLS; 'off' = keyframes and flat part colours only)")
@@ -340,7 +343,8 @@ def main(argv=None):
                          ("anchor_keyframes", T.DEFAULT_ANCHOR_KEYFRAMES), ("smooth", T.DEFAULT_SMOOTH),
                          ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
                          ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES),
-                         ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN), ("scan", T.DEFAULT_SCAN)):
+                         ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN), ("scan", T.DEFAULT_SCAN),
+                         ("edge_visibility", T.DEFAULT_EDGE_VISIBILITY)):
         if getattr(args, opt) is None:
             setattr(args, opt, default)
     if isinstance(args.alt_starts, str):
@@ -348,7 +352,7 @@ def main(argv=None):
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
         f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
-        f"(x {args.forearm_edge_gain} in the forearm searches), start scan {args.scan}, stills {args.stills}, "
+        f"(x {args.forearm_edge_gain} in the forearm searches{', by visibility' if args.edge_visibility else ''}), start scan {args.scan}, stills {args.stills}, "
         f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))

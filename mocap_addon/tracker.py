@@ -86,6 +86,14 @@ gain without the scan gave 42.1 against 37.7 on seeds 0-8 (two seeds lost the le
 (bench/TRACKING.md)."""
 
 
+DEFAULT_EDGE_VISIBILITY = True
+"""Default of ``TrackOptions.edge_visibility``: each part search weighs the edge term by the part's share
+of visible pixels over the views. On bench/tracker.py (annealing seeds 0-7, where the earlier defaults
+were chosen) it lowered the sum of the six mean errors from 24.2 to 19.9, on seeds 8-15 from 27.3 to
+19.5 (right twist 9.07 -> 5.15); 4 of the 16 runs met every bar against none of 16; the 160x120 clip
+of tests/blender/test_track_gpu.py kept its right elbow in seeds 0-3 (bench/TRACKING.md)."""
+
+
 DEFAULT_ANCHOR_KEYFRAMES = 32
 """Default cap on the anchor's texture sets (``TrackOptions.anchor_keyframes``): on bench/tracker.py (4
 annealing seeds) growing the anchor this way, gated on a steady fit, lowered the sum of the six mean
@@ -182,6 +190,14 @@ class TrackOptions:
         ``edges * forearm_edge_gain`` (the forearm + hand outline pins the elbow and the forearm twist
         that the re-learned textures let drift); 1 = the same weight for every part. Default
         :data:`DEFAULT_FOREARM_EDGE_GAIN`.
+    edge_visibility : bool, beyond the thesis: each part search weighs the edge term (``edges``, times
+        ``forearm_edge_gain`` in the forearm searches) by the searched part's visible share, the mean
+        over the views of ``N_v / U_v`` (its pixels the static body leaves visible over its unoccluded
+        projection, 0 in a view it does not project into), measured once at the search's start pose
+        (:func:`_visible_share`, one renderer evaluation). The edge term is a mean over the outline
+        pixels of all views, so without this the one view that sees a part carries the whole weight
+        that two views share for a part both see. Measured once per search it is a weight, not a reward
+        for being seen. Default :data:`DEFAULT_EDGE_VISIBILITY`; False = one weight whatever the views see.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -221,6 +237,7 @@ class TrackOptions:
     region: float = DEFAULT_REGION
     edges: float = DEFAULT_EDGES
     forearm_edge_gain: float = DEFAULT_FOREARM_EDGE_GAIN
+    edge_visibility: bool = DEFAULT_EDGE_VISIBILITY
     stills: str = DEFAULT_STILLS
     anchor_detail: float = DEFAULT_ANCHOR_DETAIL
     torso_warn_factor: float = 1.5
@@ -231,8 +248,8 @@ class TrackOptions:
         d = dict(d or {})
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
                  "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
-                 "anchor_detail", "alt_starts", "edges", "forearm_edge_gain", "torso_check", "torso_check_every",
-                 "polish_evals", "torso_warn_factor", "torso_warn_min"}
+                 "anchor_detail", "alt_starts", "edges", "forearm_edge_gain", "edge_visibility", "torso_check",
+                 "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
@@ -247,6 +264,9 @@ class TrackOptions:
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_stills_mode(d.get("stills", DEFAULT_STILLS))
+        if not isinstance(d.get("edge_visibility", True), bool):
+            raise MocapError(f"tracking.edge_visibility {d['edge_visibility']!r}: must be true or false",
+                             where="tracking.edge_visibility")
         if "alt_starts" in d:
             alt = d["alt_starts"]
             if not isinstance(alt, (list, tuple)) or not all(isinstance(w, (int, float)) and not isinstance(w, bool)
@@ -405,8 +425,17 @@ def _depth_maps(renderer, pose, root_offset):
     return fn(pose, root_offset=root_offset) if fn is not None else None
 
 
+def _visible_share(renderer, arm, pose, params):
+    """The searched part's visible share at ``params`` (5,): the mean over the views of ``N_v / U_v``,
+    its visible pixels over its projection without the static body (0 in a view it does not project
+    into), in 0..1. One evaluation; call between ``begin_part`` and ``end_part``."""
+    r = renderer.evaluate(arm.apply(pose, arm.clip(params)[None]))
+    U = np.asarray(r.unoccluded[0], dtype=np.float64)
+    return float(np.mean(np.where(U > 0, r.visible[0] / np.maximum(U, 1.0), 0.0)))
+
+
 def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_factor, root_offset,
-                 scan_stage=None, smooth=0.0, alts=None):
+                 scan_stage=None, smooth=0.0, alts=None, edge_weight=None, set_edges=None):
     """One part search: the static body rendered once (``begin_part``), then the free DOFs searched.
 
     Parameters
@@ -414,7 +443,9 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     params : (5,) the arm's start parameters (radians); free : DOF indices searched; bones : the
     bones that move (their subtree too); masks : scored part ids; options : AnnealOptions;
     step_factor : multiplies the DOFs' initial steps; scan_stage : stage name whose coarse start grid
-    is scored first (:func:`_scan_start`), or None.
+    is scored first (:func:`_scan_start`), or None; edge_weight : when given, the edge term's weight
+    times the part's visible share at ``params`` (:func:`_visible_share`) is sent through
+    ``set_edges`` before the search (``TrackOptions.edge_visibility``).
 
     Returns
     -------
@@ -423,6 +454,9 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     renderer.begin_part(bones, pose, mask_parts=masks, root_offset=root_offset)
     obj = _Objective(renderer, arm, pose, params, free, smooth)
     out, n_evals, n_calls = params.copy(), 0, 0
+    if edge_weight is not None:
+        set_edges(edge_weight * _visible_share(renderer, arm, pose, params))
+        n_evals, n_calls = 1, 1
     f = list(free)
     if f:
         lo, hi = arm.lower[f], arm.upper_bounds[f]
@@ -523,6 +557,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     if hasattr(renderer, "set_region"):
         renderer.set_region(opt.region)
     edge_weights = {stage: opt.edges * (opt.forearm_edge_gain if stage == "forearm" else 1.0) for stage, _ in stages}
+    # the part searches weigh the edge term by the part's visible share (measured in each search)
+    by_visibility = opt.edge_visibility and hasattr(renderer, "set_edges")
     edge_now = None
 
     def set_edges(w):   # the renderer's edge weight, sent when it changes (per stage: forearm_edge_gain)
@@ -589,10 +625,12 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                     # the last pose plus these fractions of the predicted change (the prediction overshoots
                     # when a joint stops)
                     alts = [a.clip(params[s] + w * (start[s] - params[s])) for w in opt.alt_starts]
-                set_edges(edge_weights[stage])
+                ew = edge_weights[stage] if by_visibility and edge_weights[stage] > 0 else None
+                if ew is None:
+                    set_edges(edge_weights[stage])
                 cur[s], obj, ne, nc = _search_part(renderer, a, pose, cur[s], free, bones, masks, so,
                                                    opt.step_scale, root_offset, stage if opt.scan else None,
-                                                   opt.smooth, alts)
+                                                   opt.smooth, alts, ew, set_edges)
                 n_evals += ne
                 n_calls += nc
                 pose = a.apply(pose, cur[s])[0]

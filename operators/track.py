@@ -95,6 +95,10 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                            "edge term times this: the forearm and hand outline "
                                                            "pins the elbow and the forearm twist (1 = the same "
                                                            "weight as the upper arm's)")
+    edge_visibility: bpy.props.BoolProperty(name="Edge term by visibility", default=True,  # tracker.DEFAULT_EDGE_VISIBILITY
+                                            description="Each part search weighs the edge term by the share of "
+                                                        "the part the views see, so that the one view that sees "
+                                                        "an arm does not carry the weight of two")
 
     anchor_detail: bpy.props.FloatProperty(name="Anchor detail", default=0.5,  # tracker.DEFAULT_ANCHOR_DETAIL
                                            min=0.0, max=1.0,
@@ -135,7 +139,8 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                    "max_evals": self.max_evals}), predict=self.predict,
                            anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
                            region=self.region, stills=self.stills, anchor_detail=self.anchor_detail,
-                           edges=self.edges, forearm_edge_gain=self.forearm_edge_gain)
+                           edges=self.edges, forearm_edge_gain=self.forearm_edge_gain,
+                           edge_visibility=self.edge_visibility)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

@@ -118,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gain (>= 0) of the edge term in the forearm searches: their weight is --edges times G "
                         "(the forearm and hand outline pins the elbow and the forearm twist; default: the "
                         "tracker's, see README; 1 = the same weight as the upper arm's)")
+    t.add_argument("--edge-visibility", action=argparse.BooleanOptionalAction, default=None,
+                   help="weigh the edge term of each part search by the share of the part the views see "
+                        "(default: the tracker's, on; --no-edge-visibility = one weight whatever the views see)")
     t.add_argument("--anchor-detail", type=float, default=None, metavar="D",
                    help="weight 0..1 of the anchor's detail term (high-pass grey images, which shading "
                         "changes leave alone) in the error against the anchor (default: the tracker's, see README)")

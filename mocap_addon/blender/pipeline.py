@@ -131,6 +131,8 @@ def cmd_track(args, progress):
         over["anchor_keyframes"] = args.anchor_keyframes
     if getattr(args, "stills", None) is not None:
         over["stills"] = args.stills
+    if getattr(args, "edge_visibility", None) is not None:
+        over["edge_visibility"] = bool(args.edge_visibility)
     opt = track_io.TrackOptions(**over) if over else None
     take = load_take(args.take)
     open_scene(args.scene)

@@ -108,6 +108,7 @@ def test_track_keys_frames_and_reports_angles(tracked, job):
     with open(out / "report_track.json") as f:
         rep = json.load(f)["tracking"]
     assert rep["frames_tracked"] == FRAMES and len(rep["frames"]) == FRAMES
+    assert rep["edge_weight_by_visibility"] is True                    # the tracker's default
     assert [fr["frame"] for fr in rep["frames"]] == list(range(1, FRAMES + 1))
     for fr in rep["frames"]:
         for side in "lr":
@@ -190,7 +191,7 @@ def test_tracked_blend_holds_the_architecture_contents(tracked, job, res):
 def test_track_with_the_background_term_and_anchor_weight(built, job, res):
     out, _ = built
     r = C.run_cli(["track", "--scene", out / "subject.blend", "--take", job / "take.json", "--frames", "1:3",
-                   "--background", "40", "--anchor", "0.5", "--anchor-keyframes", "4", "--region", "0.2", "--stills", "first", "--anchor-detail", "0.5", "--out", out / "tracked_bg.blend", "--report",
+                   "--background", "40", "--anchor", "0.5", "--anchor-keyframes", "4", "--region", "0.2", "--stills", "first", "--anchor-detail", "0.5", "--no-edge-visibility", "--out", out / "tracked_bg.blend", "--report",
                    out / "report_bg.json"], res)
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.load(open(out / "report_bg.json"))
@@ -202,6 +203,7 @@ def test_track_with_the_background_term_and_anchor_weight(built, job, res):
         views = sorted(v["name"] for v in json.load(f)["views"])
     assert rep["tracking"]["stills"] == "first" and sorted(rep["tracking"]["still_views"]) == views
     assert rep["tracking"]["anchor_detail"] == 0.5
+    assert rep["tracking"]["edge_weight_by_visibility"] is False    # --no-edge-visibility (default on)
     assert rep["tracking"]["anchor_frames"][:1] == [1]   # the first frame's texture is always the first keyframe
 
 

@@ -75,6 +75,8 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     from mocap_addon.tracker import DEFAULT_FOREARM_EDGE_GAIN
     assert props["forearm_edge_gain"].default == pytest.approx(DEFAULT_FOREARM_EDGE_GAIN)
     assert props["forearm_edge_gain"].hard_min == 0.0
+    from mocap_addon.tracker import DEFAULT_EDGE_VISIBILITY
+    assert props["edge_visibility"].default == DEFAULT_EDGE_VISIBILITY
     assert sorted(i.identifier for i in props["stills"].enum_items) == sorted(STILLS_MODES)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
