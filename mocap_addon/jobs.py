@@ -214,7 +214,10 @@ class Take:
 
     ``bones``: role -> list of bone names (a single name in the file becomes a one-element list and
     is written back as a string).  ``limits``: joint -> {axis: (lo_deg, hi_deg)} (optional DOF limits
-    block, interpreted by the tracker).  ``fixed``: joints held at their start pose.
+    block, interpreted by the tracker).  ``fixed``: joints held at their start pose.  ``tracking``: tracker
+    options (``mocap_addon.tracker.TrackOptions.from_dict`` keys but ``arms`` and ``dofs``, which the
+    take's ``track``, ``limits`` and ``fixed`` give), e.g. ``{"edges": 0.5, "edge_visibility": true}``;
+    the CLI's flags override them.
     """
 
     views: list
@@ -227,6 +230,7 @@ class Take:
     fps: Optional[float] = None
     limits: dict = field(default_factory=dict)
     fixed: list = field(default_factory=list)
+    tracking: dict = field(default_factory=dict)
     path: Optional[str] = field(default=None, compare=False)
 
     @property
@@ -568,7 +572,7 @@ def write_capture(path, capture: Capture):
 
 # ---------------------------------------------------------------------- take
 _TAKE_TOP_REQ = ("format", "views", "frame_start", "frame_end")
-_TAKE_TOP_OPT = ("track", "bones", "rig", "initial_pose", "fps", "limits", "fixed")
+_TAKE_TOP_OPT = ("track", "bones", "rig", "initial_pose", "fps", "limits", "fixed", "tracking")
 _TAKE_VIEW_REQ = ("name",)
 _TAKE_VIEW_OPT = ("video", "frames", "time_offset_s", "fps", "scale", "landmarks", "camera")
 
@@ -695,7 +699,31 @@ def take_from_dict(d, base_dir=".", source=None, vocabulary=LANDMARKS, check_fil
         take.fixed = [ctx.str_(n, f"fixed[{j}]") for j, n in enumerate(fx)]
     if take.limits or take.fixed:
         _check_joints(ctx, take)
+    if "tracking" in d:
+        tr = d["tracking"]
+        if not isinstance(tr, dict):
+            raise ctx.err("tracking", f"must be an object of tracker options, got {_tname(tr)}")
+        for k, instead in (("arms", '"track"'), ("dofs", '"limits" and "fixed"')):
+            if k in tr:
+                raise ctx.err(f"tracking.{k}", f"is set by the take's {instead}, not here")
+        take.tracking = dict(tr)
+        _check_tracking(ctx, take)
     return take
+
+
+def _check_tracking(ctx, take):
+    """The take's ``tracking`` options as the tracker reads them (names, ranges)."""
+    from .tracker import TrackOptions
+
+    try:
+        TrackOptions.from_dict(take.tracking)
+    except MocapError as e:
+        key = e.where or "tracking"
+        msg = str(e)
+        msg = msg[len(key):].lstrip(": ") if msg.startswith(key) else msg
+        raise ctx.err(key, msg) from None
+    except TypeError as e:   # a key of the wrong kind, e.g. "search": 3
+        raise ctx.err("tracking", str(e)) from None
 
 
 def _check_joints(ctx, take):
@@ -744,6 +772,8 @@ def take_to_dict(take: Take, base_dir=".") -> dict:
         d["limits"] = {j: {a: [float(lo), float(hi)] for a, (lo, hi) in ax.items()} for j, ax in take.limits.items()}
     if take.fixed:
         d["fixed"] = list(take.fixed)
+    if take.tracking:
+        d["tracking"] = dict(take.tracking)
     return d
 
 

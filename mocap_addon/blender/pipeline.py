@@ -133,8 +133,12 @@ def cmd_track(args, progress):
         over["stills"] = args.stills
     if getattr(args, "edge_visibility", None) is not None:
         over["edge_visibility"] = bool(args.edge_visibility)
-    opt = track_io.TrackOptions(**over) if over else None
     take = load_take(args.take)
+    opt = None
+    if over or take.tracking:   # the take's tracking options, the flags over them
+        import dataclasses
+
+        opt = dataclasses.replace(track_io.TrackOptions.from_dict(take.tracking), **over)
     open_scene(args.scene)
     rep = track_io.track_in_scene(bpy.context.scene, take, method=args.method, frame_range=frames,
                                   apply_to_generic=args.apply_to_generic, progress=progress, options=opt)

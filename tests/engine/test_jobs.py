@@ -187,6 +187,7 @@ def _take_doc():
         "initial_pose": "scene",
         "limits": {"elbow": {"flexion": [0.0, 150.0]}},
         "fixed": ["forearm"],
+        "tracking": {"edges": 0.25, "edge_visibility": False, "anchor": 0.5},
     }
 
 
@@ -208,6 +209,7 @@ def test_take_load_and_round_trip(take_dir):
     assert take.roles() == ["upper_arm_l", "forearm_l", "hand_l", "upper_arm_r", "forearm_r", "hand_r"]
     assert take.initial_pose == "scene" and take.limits == {"elbow": {"flexion": (0.0, 150.0)}}
     assert take.fixed == ["forearm"]
+    assert take.tracking == {"edges": 0.25, "edge_visibility": False, "anchor": 0.5}   # the tracker's options
     # frame mapping: frame f of a frames view with no offset reads file f; the video is 1 frame ahead
     assert v2.frame_path(3, 24.0).endswith("frame_0003.png")
     assert v1.source_frame(1, 24.0) == 1 and v1.source_frame(3, 24.0) == 3
@@ -240,6 +242,11 @@ def test_take_load_and_round_trip(take_dir):
     (lambda d: d["limits"].update(knee={"flexion": [0.0, 90.0]}), "limits.knee.flexion", "unknown joint axis"),
     (lambda d: d.update(fixed=["wrist"]), "fixed", "unknown joint 'wrist'"),
     (lambda d: d["views"][0].update(scale=0), "views[0].scale", "> 0"),
+    (lambda d: d.update(tracking=[0.5]), "tracking", "must be an object"),
+    (lambda d: d["tracking"].update(edge=0.5), "tracking", "unknown tracking option(s) ['edge']"),
+    (lambda d: d["tracking"].update(edges=-1), "tracking.edges", "the weight must be 0 (off) or positive"),
+    (lambda d: d["tracking"].update(edge_visibility="yes"), "tracking.edge_visibility", "true or false"),
+    (lambda d: d["tracking"].update(arms=["l"]), "tracking.arms", "\"track\""),
 ])
 def test_take_malformed(take_dir, mutate, key, problem):
     (take_dir / "garbage.mp4").write_bytes(b"\x00" * 200)
