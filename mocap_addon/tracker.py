@@ -463,8 +463,9 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
         lo, hi = arm.lower[f], arm.upper_bounds[f]
         x0 = params[f]
         if scan_stage is not None:
-            x0, n_evals = _scan_start(obj, x0, free, scan_stage, lo, hi)
-            n_calls = int(n_evals > 0)
+            x0, ne = _scan_start(obj, x0, free, scan_stage, lo, hi)
+            n_evals += ne
+            n_calls += int(ne > 0)
         if alts:   # other starts (TrackOptions.alt_starts), scored in one pass: the search starts at the best
             X = np.clip(np.array([x0] + [a_[f] for a_ in alts]), lo, hi)
             E = obj(X)

@@ -283,8 +283,9 @@ def test_edge_weight_follows_the_parts_visible_share(setup, sample_rig):
                            edges=0.5, forearm_edge_gain=2.0, edge_visibility=on)
         r = Hidden(sample_rig, cams, poses)
         r.searches = []
-        run(track(r, sample_rig, frame_images(cams, 2), start, opt))
+        res = run(track(r, sample_rig, frame_images(cams, 2), start, opt))
         assert len(r.searches) == 2 * 2 * 2     # 2 frames x 2 arms x 2 stages
+        assert sum(f.n_evals for f in res.frames) == r.n_evals   # the measurements counted too
         for is_right, is_fore, evals in r.searches:
             if on:   # the measurement: one hypothesis, before the weight is sent
                 assert evals[0][0] == 1
@@ -296,3 +297,78 @@ def test_edge_weight_follows_the_parts_visible_share(setup, sample_rig):
     assert TrackOptions.from_dict({"edge_visibility": False}).edge_visibility is False
     with pytest.raises(MocapError, match="tracking.edge_visibility"):
         TrackOptions.from_dict({"edge_visibility": "yes"})
+
+
+def test_still_textures_and_the_detail_weight_reach_the_anchor(setup, sample_rig):
+    """``track(still_textures=...)`` puts the stills' texture in the anchor as ``TrackOptions.stills``
+    says (first: before the video's keyframes; off: not at all), and ``anchor_detail`` is handed to
+    the renderer's ``set_anchor``."""
+    from mocap_addon.texture import TextureLearner, still_textures
+
+    cams, arms, P, poses, start = setup
+
+    class WithAnchor(MockRenderer):
+        def set_anchor(self, ts, w, detail=0.0):
+            self.log.append(("anchor", ts, w, detail))
+
+    def frames(n):
+        for f in range(n):
+            yield f + 1, {c.name: np.full((240, 320, 3), f, np.uint8) for c in cams}
+
+    rig = sample_rig
+    st = still_textures(cams, [np.full((240, 320, 3), 200, np.uint8)] * 2, rig.verts, rig.faces,
+                        rig.vertex_parts(), owners=[0, 1])
+    for mode, detail in (("first", 0.5), ("off", 0.0)):
+        r = WithAnchor(rig, cams, poses)
+        opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=10, seed=1), torso_check=False, arms=("l",),
+                           stills=mode, anchor_detail=detail)
+        run(track(r, rig, frames(2), start, opt, textures=TextureLearner(cams, rig.faces, rig.vertex_parts()),
+                  still_textures=st))
+        _, ts, w, d = next(e for e in r.log if e[0] == "anchor")
+        assert w == opt.anchor and d == detail
+        if mode == "first":
+            n_kf = len(ts.images) - len(st.images)     # the bank lists the keyframes' images, then the stills'
+            assert n_kf > 0 and ts.rank.tolist() == [1] * n_kf + [0] * len(st.images)
+            # the stills' colours were matched to the first frame's (uniform 0 there: the gain's floor 1/2)
+            assert all(np.all(im == 100) for im in ts.images[n_kf:])
+        else:
+            assert ts.rank is None and not any(np.all(im >= 100) for im in ts.images)
+    with pytest.raises(MocapError, match="tracking.stills"):
+        TrackOptions.from_dict({"stills": "always"})
+    with pytest.raises(MocapError, match="tracking.anchor_detail"):
+        TrackOptions.from_dict({"anchor_detail": 2.0})
+
+
+def test_alt_starts_score_other_starts_in_one_pass(setup, sample_rig):
+    """``alt_starts``: before a part search the frame's start and the other starts are scored in one
+    batch and the search begins at the best. With a 3-evaluation budget (the initial simplex only) the
+    result stays at the start it was given: the truth among the alternatives wins over a far start."""
+    from mocap_addon.tracker import _search_part
+
+    cams, arms, P, poses, start = setup
+    a = arms["l"]
+    r = MockRenderer(sample_rig, cams, poses)
+    r.set_frame({c.name: np.full((2, 2, 3), 3, np.uint8) for c in cams})
+    truth = P["l"][3]
+    far = truth + np.radians([0, 0, 0, 40.0, 60.0])
+    pose = a.apply(identity_pose(sample_rig), truth)[0]
+    so = AnnealOptions(method="nm", max_evals=3, seed=0)
+    free = (3, 4)
+    part = [PARTS.index("forearm_l"), PARTS.index("hand_l")]
+    got, _, n, _ = _search_part(r, a, pose, far, free, a.fore, part, so, 1.0, None, alts=[truth])
+    assert n == 2 + 3 and np.degrees(np.abs(got - truth)[[3, 4]]).max() < 15.0
+    plain, _, n0, _ = _search_part(r, a, pose, far, free, a.fore, part, so, 1.0, None)
+    assert n0 == 3 and np.degrees(np.abs(plain - truth)[[3, 4]]).max() > 25.0
+    # in a take: one more batch per part search from the second frame on
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False, arms=("l",))
+    from mocap_addon.tracker import DEFAULT_ALT_STARTS
+    assert opt.alt_starts == DEFAULT_ALT_STARTS and len(DEFAULT_ALT_STARTS) >= 2
+    on = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 3), start, opt))
+    opt.alt_starts = ()
+    off = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, 3), start, opt))
+    assert on.frames[0].n_evals == off.frames[0].n_evals
+    assert all(f.n_calls > g.n_calls for f, g in zip(on.frames[1:], off.frames[1:]))
+    assert TrackOptions.from_dict({"alt_starts": [0, 0.25]}).alt_starts == (0.0, 0.25)
+    for bad in ({"alt_starts": 0.5}, {"alt_starts": [2.5]}, {"alt_starts": [-0.5]}, {"alt_starts": ["x"]}):
+        with pytest.raises(MocapError, match="tracking.alt_starts"):
+            TrackOptions.from_dict(bad)
