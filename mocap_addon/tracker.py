@@ -10,7 +10,8 @@ scores a few other starts, ``TrackOptions.alt_starts``).  Beyond the thesis too,
 in an *anchor* texture that does not drift: the capture stills' texture and the video's keyframes
 (:class:`~mocap_addon.texture.AnchorBank`, ``TrackOptions.anchor`` / ``stills`` / ``anchor_detail``),
 and an *edge* term that rewards the searched part's outline for lying on edges of the frame, a cue
-from the pose alone (``TrackOptions.edges``).
+from the pose alone (``TrackOptions.edges``), weighed in each part search by how much of the part the
+views see (``TrackOptions.edge_visibility``).
 
 The torso is assumed static (the thesis fixes the shoulders, 7.8): the criterion over the torso
 part is measured every frame and a warning is raised when it rises well above its first-frame value
@@ -445,8 +446,8 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     bones that move (their subtree too); masks : scored part ids; options : AnnealOptions;
     step_factor : multiplies the DOFs' initial steps; scan_stage : stage name whose coarse start grid
     is scored first (:func:`_scan_start`), or None; edge_weight : when given, the edge term's weight
-    times the part's visible share at ``params`` (:func:`_visible_share`) is sent through
-    ``set_edges`` before the search (``TrackOptions.edge_visibility``).
+    times the part's visible share at ``params`` (:func:`_visible_share`) is sent through the callable
+    ``set_edges`` before the search (``TrackOptions.edge_visibility``; counted as one evaluation).
 
     Returns
     -------
