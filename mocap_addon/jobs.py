@@ -718,10 +718,7 @@ def _check_tracking(ctx, take):
     try:
         TrackOptions.from_dict(take.tracking)
     except MocapError as e:
-        key = e.where or "tracking"
-        msg = str(e)
-        msg = msg[len(key):].lstrip(": ") if msg.startswith(key) else msg
-        raise ctx.err(key, msg) from None
+        raise _in_file(ctx, e, "tracking") from None
     except TypeError as e:   # a key of the wrong kind, e.g. "search": 3
         raise ctx.err("tracking", str(e)) from None
 
@@ -735,10 +732,15 @@ def _check_joints(ctx, take):
     try:
         JointConfig.from_take(take.limits, take.fixed)
     except MocapError as e:
-        key = e.where or "limits"
-        msg = str(e)
-        msg = msg[len(key) + 2:] if msg.startswith(key + ": ") else msg
-        raise ctx.err(key, msg) from None
+        raise _in_file(ctx, e, "limits") from None
+
+
+def _in_file(ctx, e, default_key):
+    """An engine's MocapError ``e`` located in the job file: its key (``e.where``, else ``default_key``)
+    not repeated at the start of the message."""
+    key = e.where or default_key
+    msg = str(e)
+    return ctx.err(key, msg[len(key):].lstrip(": ") if msg.startswith(key) else msg)
 
 
 def take_to_dict(take: Take, base_dir=".") -> dict:

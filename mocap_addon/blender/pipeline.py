@@ -5,6 +5,7 @@ Every command returns an exit code and writes a report (``--report`` or ``report
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import bpy
@@ -136,8 +137,6 @@ def cmd_track(args, progress):
     take = load_take(args.take)
     opt = None
     if over or take.tracking:   # the take's tracking options, the flags over them
-        import dataclasses
-
         opt = dataclasses.replace(track_io.TrackOptions.from_dict(take.tracking), **over)
     open_scene(args.scene)
     rep = track_io.track_in_scene(bpy.context.scene, take, method=args.method, frame_range=frames,
