@@ -706,6 +706,9 @@ def take_from_dict(d, base_dir=".", source=None, vocabulary=LANDMARKS, check_fil
         for k, instead in (("arms", '"track"'), ("dofs", '"limits" and "fixed"')):
             if k in tr:
                 raise ctx.err(f"tracking.{k}", f"is set by the take's {instead}, not here")
+        if "search" in tr and not isinstance(tr["search"], dict):
+            raise ctx.err("tracking.search", f"must be an object of search options (method, max_evals, ...), "
+                                             f"got {_tname(tr['search'])}")
         take.tracking = dict(tr)
         _check_tracking(ctx, take)
     return take
@@ -719,8 +722,8 @@ def _check_tracking(ctx, take):
         TrackOptions.from_dict(take.tracking)
     except MocapError as e:
         raise _in_file(ctx, e, "tracking") from None
-    except TypeError as e:   # a key of the wrong kind, e.g. "search": 3
-        raise ctx.err("tracking", str(e)) from None
+    except (TypeError, ValueError) as e:   # a value of the wrong kind the tracker's parser did not name
+        raise ctx.err("tracking", f"an option has a value of the wrong kind ({e})") from None
 
 
 def _check_joints(ctx, take):

@@ -247,6 +247,7 @@ def test_take_load_and_round_trip(take_dir):
     (lambda d: d["tracking"].update(edges=-1), "tracking.edges", "the weight must be 0 (off) or positive"),
     (lambda d: d["tracking"].update(edge_visibility="yes"), "tracking.edge_visibility", "true or false"),
     (lambda d: d["tracking"].update(arms=["l"]), "tracking.arms", "\"track\""),
+    (lambda d: d["tracking"].update(search=3), "tracking.search", "must be an object of search options"),
 ])
 def test_take_malformed(take_dir, mutate, key, problem):
     (take_dir / "garbage.mp4").write_bytes(b"\x00" * 200)
