@@ -93,7 +93,8 @@ of visible pixels over the views. On bench/tracker.py (annealing seeds 0-7, wher
 were chosen) it lowered the sum of the six mean errors from 24.2 to 19.9, on seeds 8-15 from 27.3 to
 19.5 (right twist 9.07 -> 5.15); 4 of the 16 runs met every bar against none of 16; the 160x120 clip
 of tests/blender/test_track_gpu.py kept its right elbow in seeds 0-3. ``make demo``'s take re-tracked
-(seeds 0-7), whose views see the arms nearly whole, did worse: mean sum 90.3 against 74.2 (bench/TRACKING.md)."""
+(seeds 0-15), whose views see the arms nearly whole, did somewhat worse: mean sum 104.5 against 91.9,
+lower in 7 of 16 (bench/TRACKING.md)."""
 
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
