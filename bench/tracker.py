@@ -236,7 +236,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        twist_in_forearm=args.twist_in_forearm, scan=args.scan, background=args.background,
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
                        region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain,
-                       edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail, alt_starts=args.alt_starts)
+                       edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail,
+                       alt_starts=args.alt_starts)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
                       still_textures=stills),
@@ -352,7 +353,8 @@ def main(argv=None):
     log(f"criterion: anchor texture weight {args.anchor}, background "
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
         f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
-        f"(x {args.forearm_edge_gain} in the forearm searches{', by visibility' if args.edge_visibility else ''}), start scan {args.scan}, stills {args.stills}, "
+        f"(x {args.forearm_edge_gain} in the forearm searches{', by visibility' if args.edge_visibility else ''}), "
+        f"start scan {args.scan}, stills {args.stills}, "
         f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
