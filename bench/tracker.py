@@ -264,6 +264,9 @@ def main(argv=None):
     ap.add_argument("--methods", default="sa,nm,cmaes")
     ap.add_argument("--views", default="cam2,cam6", help="the two tracking cameras of the thesis layout")
     ap.add_argument("--evals", default="sa:60,nm:60,cmaes:60", help="per-part budget, e.g. sa:60,nm:40")
+    ap.add_argument("--click-seed", type=int, default=1,
+                    help="noise draw of the simulated first-frame clicks that pre-position the start pose (another "
+                         "draw tests a deterministic search, e.g. Nelder-Mead, from another start)")
     ap.add_argument("--one-view", default="best", help="method for the 1-view run ('best', a method, or 'none')")
     ap.add_argument("--texture-every", type=int, default=1)
     ap.add_argument("--only-one-view", action="store_true", help="skip the 2-view runs")
@@ -371,13 +374,14 @@ def main(argv=None):
         log("DIAGNOSTIC: textures learned at the TRUE pose of each frame (not the bar's configuration)")
     budgets = dict(kv.split(":") for kv in args.evals.split(","))
     results = {}
-    counts = [(len(first_frame_clicks(rig, [c], truth[0])[c.name]), i) for i, c in enumerate(cams)]
+    counts = [(len(first_frame_clicks(rig, [c], truth[0], seed=args.click_seed)[c.name]), i)
+              for i, c in enumerate(cams)]
     solo = cams[max(counts)[1]]  # the 1-view run films with the view that sees most first-frame landmarks
     for nv in ((2, 1) if args.one_view != "none" else (2,)):
         if nv == 2 and args.only_one_view:
             continue
         use = cams if nv == 2 else [solo]
-        clicks = first_frame_clicks(rig, use, truth[0])
+        clicks = first_frame_clicks(rig, use, truth[0], seed=args.click_seed)
         pre = prepose(rig, use, clicks, identity_pose(rig))
         s0 = score(rig, truth[:1], pre.pose[None], "lr")
         log(f"\n{nv} view(s) ({', '.join(c.name for c in use)}): pre-positioned start, rms {pre.rms_px:.2f} px; start error elbow "
@@ -429,7 +433,7 @@ def main(argv=None):
                     f"{r['evals_per_frame'] / max(results['sa']['evals_per_frame'], 1e-9):.2f}x the evaluations")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"calibration": cal, "frames": n, "size": [w, h],
+            json.dump({"calibration": cal, "frames": n, "size": [w, h], "click_seed": args.click_seed,
                        "runs": {k: {kk: vv for kk, vv in v.items() if kk != "poses"} for k, v in results.items()}},
                       f, indent=1, default=float)
     return 0
