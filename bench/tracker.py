@@ -237,7 +237,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
                        region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain,
                        edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail,
-                       alt_starts=args.alt_starts)
+                       alt_starts=args.alt_starts, cross_view=args.cross_view)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
                       still_textures=stills),
@@ -290,6 +290,9 @@ def main(argv=None):
     ap.add_argument("--no-predict", action="store_true")
     ap.add_argument("--background", type=float, default=0.0,
                     help="background term weight (TrackOptions.background; 0 = off, the thesis's criterion)")
+    ap.add_argument("--cross-view", type=float, default=None,
+                    help="weight 0..1 of the cross-view term (TrackOptions.cross_view; default the tracker's "
+                         "DEFAULT_CROSS_VIEW; 0 = off)")
     ap.add_argument("--smooth", type=float, default=None,
                     help="temporal prior weight (TrackOptions.smooth; default the tracker's DEFAULT_SMOOTH; 0 = off)")
     ap.add_argument("--anchor", type=float, default=None,
@@ -348,7 +351,7 @@ def main(argv=None):
                          ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
                          ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES),
                          ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN), ("scan", T.DEFAULT_SCAN),
-                         ("edge_visibility", T.DEFAULT_EDGE_VISIBILITY)):
+                         ("edge_visibility", T.DEFAULT_EDGE_VISIBILITY), ("cross_view", T.DEFAULT_CROSS_VIEW)):
         if getattr(args, opt) is None:
             setattr(args, opt, default)
     if isinstance(args.alt_starts, str):
@@ -357,7 +360,7 @@ def main(argv=None):
         f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
         f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
         f"(x {args.forearm_edge_gain} in the forearm searches{', by visibility' if args.edge_visibility else ''}), "
-        f"start scan {args.scan}, stills {args.stills}, "
+        f"start scan {args.scan}, stills {args.stills}, cross-view term {args.cross_view}, "
         f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {'linear blend' if args.lbs else 'rigid'}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))

@@ -199,6 +199,17 @@ class TextureSet:
             src = np.where(src < 0, choice, src)
         return src
 
+    def cross_sources(self, view: int) -> np.ndarray:
+        """(F,) int texture source of each triangle *from another camera* when rendering camera
+        ``view``: the image of a camera other than ``view`` that saw the triangle whole and largest;
+        -1 where no other camera did. Rendered into ``view``, such a texture was painted from another
+        viewpoint, so it matches ``view``'s image only at the right pose (the cross-view term,
+        ``GPUPartRenderer.set_cross``)."""
+        owner = np.arange(len(self.face_area)) if self.owner is None else np.asarray(self.owner)
+        area = np.where(self.face_visible & (owner != view)[:, None], self.face_area, 0.0)
+        best = np.argmax(area, axis=0)
+        return np.where(area[best, np.arange(area.shape[1])] > 0, best, -1)
+
 
 def learn_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15, frame=0, depth=None,
                    tol=0.01) -> TextureSet:

@@ -97,6 +97,14 @@ of tests/blender/test_track_gpu.py kept its right elbow in seeds 0-3. ``make dem
 lower in 7 of 16 (bench/TRACKING.md)."""
 
 
+DEFAULT_CROSS_VIEW = 0.0
+"""Default weight of the cross-view term (``TrackOptions.cross_view``): off. On bench/tracker.py (640x480,
+annealing seeds 0-15) 0.5 met every bar in 11 of the 16 runs against 4 of 16 with it off (mean sum of
+the six mean errors 19.1 against 19.7; on seeds 8-15 alone 21.7 against 19.5), but the 160x120 clip of
+tests/blender/test_track_gpu.py lost the right elbow in seeds 1 and 2 (0.25: seed 2) and ``make demo``'s
+320x256 take did worse in 3 of 4 seeds (bench/TRACKING.md)."""
+
+
 DEFAULT_ANCHOR_KEYFRAMES = 32
 """Default cap on the anchor's texture sets (``TrackOptions.anchor_keyframes``): on bench/tracker.py (4
 annealing seeds) growing the anchor this way, gated on a steady fit, lowered the sum of the six mean
@@ -201,6 +209,14 @@ class TrackOptions:
         pixels of all views, so without this the one view that sees a part carries the whole weight
         that two views share for a part both see. Measured once per search it is a weight, not a reward
         for being seen. Default :data:`DEFAULT_EDGE_VISIBILITY`; False = one weight whatever the views see.
+    cross_view : float in 0..1, beyond the thesis, opt-in: weight of the *cross-view* term: each part
+        pixel's error against its view's own re-learned texture becomes ``(1 - w) |own - real| + w |other
+        - real|``, ``other`` being the texture another tracking camera painted the triangle with (the own
+        texture where no other camera saw it; ``GPUPartRenderer.set_cross``). A texture re-learned at a
+        drifted pose still reproduces its own camera's image at that pose; painted from another
+        viewpoint it matches only near the right pose (multi-view photo-consistency), except for drift
+        the surface itself carries (a twist moves every view's texture alike). 0 = off (the thesis's
+        criterion, the default :data:`DEFAULT_CROSS_VIEW`). Used when the renderer has ``set_cross``.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -245,6 +261,7 @@ class TrackOptions:
     anchor_detail: float = DEFAULT_ANCHOR_DETAIL
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
+    cross_view: float = DEFAULT_CROSS_VIEW
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "TrackOptions":
@@ -252,7 +269,7 @@ class TrackOptions:
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
                  "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
                  "anchor_detail", "alt_starts", "edges", "forearm_edge_gain", "edge_visibility", "torso_check",
-                 "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min"}
+                 "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min", "cross_view"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
@@ -262,7 +279,7 @@ class TrackOptions:
                 raise MocapError(f"tracking.arms: {a!r} is not 'l' or 'r'")
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
-        for k, hi in (("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0), ("smooth", None),
+        for k, hi in (("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0), ("cross_view", 1.0), ("smooth", None),
                       ("background", None), ("edges", None), ("forearm_edge_gain", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
@@ -560,6 +577,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         plates = BackgroundPlates(renderer.cameras)
     if hasattr(renderer, "set_region"):
         renderer.set_region(opt.region)
+    if hasattr(renderer, "set_cross"):
+        renderer.set_cross(opt.cross_view)
     edge_weights = {stage: opt.edges * (opt.forearm_edge_gain if stage == "forearm" else 1.0) for stage, _ in stages}
     # the part searches weigh the edge term by the part's visible share (measured in each search)
     by_visibility = opt.edge_visibility and hasattr(renderer, "set_edges")

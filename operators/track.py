@@ -100,6 +100,11 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                         "the part the views see, so that the one view that sees "
                                                         "an arm does not carry the weight of two")
 
+    cross_view: bpy.props.FloatProperty(name="Cross-view term", default=0.0,  # tracker.DEFAULT_CROSS_VIEW
+                                        min=0.0, max=1.0,
+                                        description="Weight of the cross-view term: each arm pixel is also "
+                                                    "compared with the texture another camera painted, which "
+                                                    "matches the frame only at the right pose (0 = off)")
     anchor_detail: bpy.props.FloatProperty(name="Anchor detail", default=0.5,  # tracker.DEFAULT_ANCHOR_DETAIL
                                            min=0.0, max=1.0,
                                            description="Weight of the detail term in the error against the "
@@ -140,7 +145,7 @@ class MOCAP_OT_track(bpy.types.Operator):
                            anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
                            region=self.region, stills=self.stills, anchor_detail=self.anchor_detail,
                            edges=self.edges, forearm_edge_gain=self.forearm_edge_gain,
-                           edge_visibility=self.edge_visibility)
+                           edge_visibility=self.edge_visibility, cross_view=self.cross_view)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

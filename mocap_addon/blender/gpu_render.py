@@ -320,7 +320,7 @@ class GPUPartRenderer:
         self._variant = "_rigid" if rigid else ""
         self._fmt = gpu.types.GPUVertFormat()
         for name, n in (("pos", 3), ("bidx", 4), ("bw", 4), ("label", 1), ("uvt", 2), ("fcol", 3), ("uvt2", 2),
-                        ("fcol2", 3)):
+                        ("fcol2", 3), ("uvt3", 2)):
             self._fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
         self._geo_fmt = gpu.types.GPUVertFormat()   # the moving occluders': geometry only
         for name, n in (("pos", 3), ("bidx", 4), ("bw", 4)):
@@ -333,6 +333,7 @@ class GPUPartRenderer:
         self.anchor, self.anchor_weight, self._anchor_atlas = None, 0.0, None
         self.anchor_detail = 0.0
         self.region_weight = 0.0
+        self.cross_weight = 0.0
         self.edge_weight = 0.0
         self._frame_grad = [None] * len(self.cameras)   # per view, made when the edge term needs it
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
@@ -372,15 +373,19 @@ class GPUPartRenderer:
         F = self.n_faces
         sets = (self.textures, self.anchor)
         src = [np.full(F, -1) if ts is None else ts.sources(view) for ts in sets]
+        # the cross-view term's source (another camera's image of the fresh set), when it is on
+        cross = (self.textures.cross_sources(view) if self.textures is not None and self.cross_weight > 0
+                 else np.full(F, -1))
         # one int64 key per corner (mesh vertex, texture sources, label); 1-D unique is ~10x faster
         n_src = max([len(self.cameras)] + [len(ts.images) for ts in sets if ts is not None]) + 1
         n_lab = int(self.face_label.max()) + 1
-        key = ((self.faces.ravel().astype(np.int64) * n_src + np.repeat(src[0] + 1, 3)) * n_src
-               + np.repeat(src[1] + 1, 3)) * n_lab + np.repeat(self.face_label, 3)
+        key = (((self.faces.ravel().astype(np.int64) * n_src + np.repeat(src[0] + 1, 3)) * n_src
+                + np.repeat(src[1] + 1, 3)) * n_src + np.repeat(cross + 1, 3)) * n_lab + np.repeat(self.face_label, 3)
         uniq, inv = np.unique(key, return_inverse=True)
         vlab = uniq % n_lab
-        vsrc = [(uniq // (n_lab * n_src)) % n_src - 1, (uniq // n_lab) % n_src - 1]
-        vid = uniq // (n_lab * n_src * n_src)
+        vsrc = [(uniq // (n_lab * n_src * n_src)) % n_src - 1, (uniq // (n_lab * n_src)) % n_src - 1,
+                (uniq // n_lab) % n_src - 1]
+        vid = uniq // (n_lab * n_src ** 3)
         n = len(uniq)
         uvts, fcols = [], []
         for j, ts in enumerate(sets):
@@ -396,10 +401,18 @@ class GPUPartRenderer:
                     uvt[sel, 1] = self._atlas_row0[j][c] + PAD + h - uv[:, 1] - 0.5
             uvts.append(uvt)
             fcols.append(fcol)
+        uvt3 = np.full((n, 2), -1.0, np.float32)   # -1: no other camera saw it (the shader uses the own texture)
+        for c in np.unique(vsrc[2][vsrc[2] >= 0]):
+            sel = np.flatnonzero(vsrc[2] == c)
+            uv = self.textures.uv[c][vid[sel]]
+            h = self.textures.images[c].shape[0]
+            uvt3[sel, 0] = uv[:, 0] + 0.5 + PAD
+            uvt3[sel, 1] = self._atlas_row0[0][c] + PAD + h - uv[:, 1] - 0.5
         data = {"pos": np.ascontiguousarray(self.rig.verts[vid], np.float32),
                 "bidx": np.ascontiguousarray(self._bidx[vid]), "bw": np.ascontiguousarray(self._bw[vid]),
                 "label": (vlab + 1).astype(np.float32), "uvt": uvts[0], "fcol": fcols[0],
-                "uvt2": uvts[1], "fcol2": fcols[1]}   # uvt2 / fcol2: read by the anchor variant only
+                "uvt2": uvts[1], "fcol2": fcols[1],   # uvt2 / fcol2: read by the anchor variant only
+                "uvt3": uvt3}   # read by the cross-view variant only
         return _vertex_buffer(self._fmt, data), inv.reshape(F, 3).astype(np.int32), data
 
     def learn_textures(self, images, pose, frame=0, root_offset=None, tol=0.01):
@@ -486,6 +499,21 @@ class GPUPartRenderer:
         if not 0.0 <= float(weight) <= 1.0:
             raise MocapError(f"region weight must be between 0 and 1, got {weight}")
         self.region_weight = float(weight)
+
+    def set_cross(self, weight) -> None:
+        """Beyond the thesis: weight 0..1 of the *cross-view* term. Each part pixel's error against the
+        view's own re-learned texture becomes ``(1 - weight) |own - real| + weight |other - real|``,
+        ``other`` being the texture another tracking camera painted the triangle with
+        (:meth:`TextureSet.cross_sources`; the own texture where no other camera saw it). A texture
+        re-learned at a drifted pose still reproduces its own camera's image at that pose, but painted
+        from another viewpoint it matches only at the right pose: multi-view photo-consistency. 0 =
+        off (the thesis's criterion)."""
+        if not 0.0 <= float(weight) <= 1.0:
+            raise MocapError(f"cross-view weight must be between 0 and 1, got {weight}")
+        changed = (float(weight) > 0) != (self.cross_weight > 0)
+        self.cross_weight = float(weight)
+        if changed and self.textures is not None:
+            self._rebuild_vbos()
 
     def set_edges(self, weight) -> None:
         """Beyond the thesis: weight (>= 0) of the *edge* term. The searched part's outline pixels (visible
@@ -933,7 +961,8 @@ class GPUPartRenderer:
         data = self._data_texture(S, shifts, rects, origin + size)
         t = self._pass_target("tiles", FW, FH)
         sh = gpu_shaders.get("crit" + self._variant + ("_anchor" if self.anchor is not None else ""),
-                             region=self.region_weight, detail=self.anchor_detail if self.anchor is not None else 0.0)
+                             region=self.region_weight, detail=self.anchor_detail if self.anchor is not None else 0.0,
+                             cross=self.cross_weight)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, FW, FH)
             t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)

@@ -119,23 +119,28 @@ def _occluder_info(rigid=False):
     return info
 
 
-def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
+def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0, cross=0.0):
     """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
     ``rigid``: skin by the first (dominant) bone only; ``anchor`` ('crit' only): also compare with the
     anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it); ``region``
     ('crit' only): the region term's weight, compiled in (0 = no region term); ``detail`` (with
-    ``anchor``): weight 0..1 of the anchor's detail term, compiled in (0 = none)."""
+    ``anchor``): weight 0..1 of the anchor's detail term, compiled in (0 = none); ``cross`` ('crit'
+    only): weight 0..1 of the cross-view term (``uvt3``, the texture another camera painted), compiled
+    in (0 = none)."""
     import gpu
 
     iface = gpu.types.GPUStageInterfaceInfo(
         f"mocap_puppet_{mode}{'_rigid' if rigid else ''}{'_anchor' if anchor else ''}"
         f"{f'_region{int(round(region * 1e6))}' if region else ''}"
-        f"{f'_detail{int(round(detail * 1e6))}' if detail else ''}_iface")
+        f"{f'_detail{int(round(detail * 1e6))}' if detail else ''}"
+        f"{f'_cross{int(round(cross * 1e6))}' if cross else ''}_iface")
     iface.smooth("VEC2", "v_uvt")
     iface.smooth("VEC3", "v_fcol")
     if anchor:
         iface.smooth("VEC2", "v_uvt2")
         iface.smooth("VEC3", "v_fcol2")
+    if cross:
+        iface.smooth("VEC2", "v_uvt3")
     iface.smooth("FLOAT", "v_z")
     iface.flat("FLOAT", "v_label")
     iface.flat("VEC4", "v_rect")
@@ -150,6 +155,11 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
     if anchor:
         info.vertex_in(6, "VEC2", "uvt2")
         info.vertex_in(7, "VEC3", "fcol2")
+    if cross:
+        # the cross-view term's weight 0..1, compile-time (as REGION_W): each pixel's error against
+        # the view's own texture mixes in the error against the texture another camera painted (uvt3)
+        info.define("CROSS_W", f"{float(cross):.6f}")
+        info.vertex_in(8, "VEC2", "uvt3")
     info.vertex_out(iface)
     info.sampler(1, "FLOAT_2D", "atlas")
     if mode == "crit":
@@ -185,6 +195,9 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0):
   v_uvt2 = uvt2;
   v_fcol2 = fcol2;
 #endif
+#ifdef CROSS_W
+  v_uvt3 = uvt3;
+#endif
   v_z = c.w;
   v_label = label;
   v_rect = rect;
@@ -204,6 +217,12 @@ void main()
   vec3 synt = (v_uvt.x < 0.0) ? v_fcol : sample_atlas(v_uvt);
   vec3 rl = texelFetch(real, p, 0).rgb;
   float e = dot(abs(synt - rl), vec3(85.0));  /* mean over RGB, 0..255 units */
+#ifdef CROSS_W
+  {
+    vec3 sx = (v_uvt3.x < 0.0) ? synt : sample_atlas(v_uvt3);
+    e = mix(e, dot(abs(sx - rl), vec3(85.0)), CROSS_W);
+  }
+#endif
 #ifdef ANCHOR
   {
     vec4 s2 = (v_uvt2.x < 0.0) ? vec4(v_fcol2, 0.0) : texture(atlas2, v_uvt2 / vec2(textureSize(atlas2, 0)));
@@ -323,21 +342,22 @@ _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_i
              "reduce": _reduce_info, "flat": _flat_info}
 
 
-def get(name, region=0.0, detail=0.0):
+def get(name, region=0.0, detail=0.0, cross=0.0):
     """The cached ``GPUShader`` ``name`` ('static', 'crit', 'occ', '..._rigid', 'crit..._anchor', 'reduce', 'flat'),
     created on first use; ``region`` > 0 (a 'crit' shader): the variant with that region-term weight
-    compiled in, ``detail`` > 0 (a 'crit..._anchor' shader) the same for the anchor's detail term (one
-    shader per weights in use)."""
+    compiled in, ``detail`` > 0 (a 'crit..._anchor' shader) the same for the anchor's detail term,
+    ``cross`` > 0 (a 'crit' shader) for the cross-view term (one shader per weights in use)."""
     import gpu
 
-    region, detail = float(region), float(detail)
-    key = (name, region, detail)
+    region, detail, cross = float(region), float(detail), float(cross)
+    key = (name, region, detail, cross)
     sh = _CACHE.get(key)
     if sh is None:
-        if region or detail:
+        if region or detail or cross:
             if not name.startswith("crit") or (detail and "_anchor" not in name):
-                raise ValueError(f"shader {name!r} has no {'region' if region else 'detail'} term")
-            info = _puppet_info("crit", "_rigid" in name, "_anchor" in name, region, detail)
+                term = "region" if region and not name.startswith("crit") else ("detail" if detail else "cross")
+                raise ValueError(f"shader {name!r} has no {term} term")
+            info = _puppet_info("crit", "_rigid" in name, "_anchor" in name, region, detail, cross)
         else:
             info = _BUILDERS[name]()
         sh = _CACHE[key] = gpu.shader.create_from_info(info)

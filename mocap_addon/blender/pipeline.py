@@ -122,7 +122,7 @@ def cmd_track(args, progress):
 
     over = {}
     for k, upper in (("background", None), ("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0),
-                     ("edges", None), ("forearm_edge_gain", None)):
+                     ("edges", None), ("forearm_edge_gain", None), ("cross_view", 1.0)):
         v = getattr(args, k, None)
         if v is not None:
             check_weight(f"--{k.replace('_', '-')}", v, upper)

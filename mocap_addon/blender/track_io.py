@@ -427,6 +427,7 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
         "anchor_detail": inputs.options.anchor_detail, "edge_weight": inputs.options.edges,
         "forearm_edge_weight": inputs.options.edges * inputs.options.forearm_edge_gain,
         "edge_weight_by_visibility": inputs.options.edge_visibility,
+        "cross_view_weight": inputs.options.cross_view,
         "start_scan": inputs.options.scan,
         "still_views": [c.name for c, _ in inputs.stills],
         "smooth": inputs.options.smooth, "twist_in_forearm": inputs.options.twist_in_forearm,

@@ -479,6 +479,35 @@ def test_anchor_texture_mixes_the_two_texture_errors(rig):
     assert np.allclose(crit(ts_b, bank.texture_set(), 1.0).error, ea, atol=0.05)
 
 
+
+def test_cross_view_term_mixes_in_the_other_cameras_texture(rig):
+    """The cross-view term (opt-in): each part pixel's error against its view's own texture mixes in
+    the error against the texture the other camera painted the triangle with, (1 - w) |own - real| +
+    w |other - real|. Each camera's texture here is its own noise and the frame its own render, so at
+    the rest pose the own error is 0 and the other camera's texture unrelated: the criterion is linear
+    in w, hypothesis by hypothesis, and w = 0 is the thesis's criterion again."""
+    r, _ = _two_view_scene(rig)
+    ua = rig.role_bones("upper_arm_l")
+    pose = identity_pose(rig)
+    P = np.repeat(pose[None], 4, 0)
+    for k in range(1, 4):
+        P[k, ua[0]] = axis_angle([0, 0, 1], 0.05 * k)
+
+    def crit(w):
+        r.set_cross(w)
+        r.begin_part(ua, pose)
+        res = r.evaluate(P)
+        r.end_part()
+        return res.error
+
+    e0 = crit(0.0)
+    e1, eh = crit(1.0), crit(0.5)
+    assert e0[0] < 1.0 and e1[0] > 20.0       # the own texture is the frame's, the other camera's is not
+    assert np.allclose(eh, 0.5 * (e0 + e1), atol=0.05)
+    assert np.allclose(crit(0.0), e0, atol=1e-6)
+    with pytest.raises(Exception, match="cross-view weight"):
+        r.set_cross(1.5)
+
 def test_anchor_detail_term_ignores_a_brightness_change(rig):
     """The anchor's detail term (beyond the thesis) compares high-pass grey images: a frame made 60 units
     brighter everywhere leaves it unchanged (the high-pass of a constant is 0), while the colour error

@@ -77,6 +77,9 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     assert props["forearm_edge_gain"].hard_min == 0.0
     from mocap_addon.tracker import DEFAULT_EDGE_VISIBILITY
     assert props["edge_visibility"].default == DEFAULT_EDGE_VISIBILITY
+    from mocap_addon.tracker import DEFAULT_CROSS_VIEW
+    assert props["cross_view"].default == pytest.approx(DEFAULT_CROSS_VIEW)
+    assert (props["cross_view"].hard_min, props["cross_view"].hard_max) == (0.0, 1.0)
     assert sorted(i.identifier for i in props["stills"].enum_items) == sorted(STILLS_MODES)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves

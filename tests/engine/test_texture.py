@@ -59,6 +59,27 @@ def test_rasterize_matches_brute_force_and_depth_order():
     assert np.allclose(cam.project(X[None])[0], [xx[0], yy[0]], atol=1e-9)
 
 
+
+def test_cross_sources_take_another_camera_that_saw_the_triangle():
+    """The cross-view term's sources (TextureSet.cross_sources): for each triangle the image of a camera
+    other than the rendered view that saw it whole, the largest; -1 where only the view itself (or no
+    camera) did. With several images per camera (``owner``) never another image of the view's own."""
+    from dataclasses import replace
+
+    from mocap_addon.texture import TextureSet
+
+    vis = np.array([[1, 1, 1, 0, 0], [1, 0, 1, 1, 0], [1, 0, 0, 1, 0]], bool)     # 3 cameras x 5 triangles
+    area = np.array([[9, 9, 9, 0, 0], [4, 0, 2, 5, 0], [6, 0, 0, 1, 0]], np.float32)
+    ts = TextureSet(images=[np.zeros((4, 4, 3), np.uint8)] * 3, uv=np.zeros((3, 3, 2), np.float32),
+                    face_visible=vis, face_area=area, part_color=np.zeros((1, 3), np.float32))
+    assert ts.cross_sources(0).tolist() == [2, -1, 1, 1, -1]
+    assert ts.cross_sources(1).tolist() == [0, 0, 0, 2, -1]
+    assert ts.cross_sources(2).tolist() == [0, 0, 0, 1, -1]
+    assert ts.sources(0).tolist() == [0, 0, 0, 1, -1]       # the own term's: the view's own image first
+    ts2 = replace(ts, owner=np.array([0, 0, 1]))             # images 0 and 1 are camera 0's
+    assert ts2.cross_sources(0).tolist() == [2, -1, -1, 2, -1]
+    assert ts2.cross_sources(1).tolist() == [0, 0, 0, 1, -1]
+
 def test_vertex_visibility_depth_test():
     cam = _cam()
     verts, faces = _two_squares()
