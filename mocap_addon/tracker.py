@@ -213,9 +213,9 @@ class TrackOptions:
         pixel's error against its view's own re-learned texture becomes ``(1 - w) |own - real| + w |other
         - real|``, ``other`` being the texture another tracking camera painted the triangle with (the own
         texture where no other camera saw it; ``GPUPartRenderer.set_cross``). A texture re-learned at a
-        drifted pose still reproduces its own camera's image at that pose; painted from another
-        viewpoint it matches only near the right pose (multi-view photo-consistency), except for drift
-        the surface itself carries (a twist moves every view's texture alike). 0 = off (the thesis's
+        drifted pose reproduces its own camera's image at that pose; painted from another viewpoint it
+        does not reproduce this view's (multi-view photo-consistency), except for drift the surface
+        itself carries (a twist moves every view's texture alike). 0 = off (the thesis's
         criterion, the default :data:`DEFAULT_CROSS_VIEW`). Used when the renderer has ``set_cross``.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images

@@ -122,9 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="weigh the edge term of each part search by the share of the part the views see "
                         "(default: the tracker's, on; --no-edge-visibility = one weight whatever the views see)")
     t.add_argument("--cross-view", type=float, default=None, metavar="W",
-                   help="weight 0..1 of the cross-view term: each part pixel also compared with the texture "
-                        "another camera painted, which matches only at the right pose (default: the tracker's, "
-                        "see README; 0 = off, the thesis's criterion)")
+                   help="opt-in: weight 0..1 of the cross-view term, each part pixel also compared with the "
+                        "texture another camera painted, which a drifted pose does not reproduce (default: the "
+                        "tracker's, 0 = off, the thesis's criterion; see README)")
     t.add_argument("--anchor-detail", type=float, default=None, metavar="D",
                    help="weight 0..1 of the anchor's detail term (high-pass grey images, which shading "
                         "changes leave alone) in the error against the anchor (default: the tracker's, see README)")

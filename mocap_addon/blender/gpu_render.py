@@ -505,9 +505,10 @@ class GPUPartRenderer:
         view's own re-learned texture becomes ``(1 - weight) |own - real| + weight |other - real|``,
         ``other`` being the texture another tracking camera painted the triangle with
         (:meth:`TextureSet.cross_sources`; the own texture where no other camera saw it). A texture
-        re-learned at a drifted pose still reproduces its own camera's image at that pose, but painted
-        from another viewpoint it matches only at the right pose: multi-view photo-consistency. 0 =
-        off (the thesis's criterion)."""
+        re-learned at a drifted pose reproduces its own camera's image at that pose, but painted from
+        another viewpoint it does not reproduce this view's (multi-view photo-consistency), except for
+        drift the surface carries with it (a twist moves every view's texture alike). 0 = off (the
+        thesis's criterion)."""
         if not 0.0 <= float(weight) <= 1.0:
             raise MocapError(f"cross-view weight must be between 0 and 1, got {weight}")
         changed = (float(weight) > 0) != (self.cross_weight > 0)

@@ -354,9 +354,11 @@ def get(name, region=0.0, detail=0.0, cross=0.0):
     sh = _CACHE.get(key)
     if sh is None:
         if region or detail or cross:
-            if not name.startswith("crit") or (detail and "_anchor" not in name):
-                term = "region" if region and not name.startswith("crit") else ("detail" if detail else "cross")
+            if not name.startswith("crit"):
+                term = "region" if region else "detail" if detail else "cross-view"
                 raise ValueError(f"shader {name!r} has no {term} term")
+            if detail and "_anchor" not in name:
+                raise ValueError(f"shader {name!r} has no detail term")
             info = _puppet_info("crit", "_rigid" in name, "_anchor" in name, region, detail, cross)
         else:
             info = _BUILDERS[name]()
