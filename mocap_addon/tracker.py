@@ -102,7 +102,7 @@ DEFAULT_CROSS_VIEW = 0.0
 annealing seeds 0-15) 0.5 met every bar in 11 of the 16 runs against 4 of 16 with it off (mean sum of
 the six mean errors 19.1 against 19.7; on seeds 8-15 alone 21.7 against 19.5), but the 160x120 clip of
 tests/blender/test_track_gpu.py lost the right elbow in seeds 1 and 2 (0.25: seed 2) and ``make demo``'s
-320x256 take did worse in 3 of 4 seeds (bench/TRACKING.md)."""
+320x256 take did worse (seeds 0-7: mean sum 137.9 against 90.3; bench/TRACKING.md)."""
 
 
 DEFAULT_ANCHOR_KEYFRAMES = 32
