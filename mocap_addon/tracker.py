@@ -215,7 +215,8 @@ class TrackOptions:
         texture where no other camera saw it; ``GPUPartRenderer.set_cross``). A texture re-learned at a
         drifted pose reproduces its own camera's image at that pose; painted from another viewpoint it
         does not reproduce this view's (multi-view photo-consistency), except for drift the surface
-        itself carries (a twist moves every view's texture alike). 0 = off (the thesis's
+        itself carries (a twist moves every view's texture alike). It compares colours across cameras
+        as they are: cameras whose exposure or white balance differ work against it. 0 = off (the thesis's
         criterion, the default :data:`DEFAULT_CROSS_VIEW`). Used when the renderer has ``set_cross``.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
