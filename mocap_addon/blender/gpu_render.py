@@ -389,31 +389,33 @@ class GPUPartRenderer:
         n = len(uniq)
         uvts, fcols = [], []
         for j, ts in enumerate(sets):
-            uvt = np.full((n, 2), -1.0, np.float32)
             fcol = np.full((n, 3), 0.5, np.float32)   # fallback colour: the part's mean
             if ts is not None:
                 fcol[:] = ts.part_color[vlab]
-                for c in np.unique(vsrc[j][vsrc[j] >= 0]):
-                    sel = np.flatnonzero(vsrc[j] == c)
-                    uv = ts.uv[c][vid[sel]]  # OpenCV pixels in camera c's frame
-                    h = ts.images[c].shape[0]
-                    uvt[sel, 0] = uv[:, 0] + 0.5 + PAD
-                    uvt[sel, 1] = self._atlas_row0[j][c] + PAD + h - uv[:, 1] - 0.5
-            uvts.append(uvt)
+            uvts.append(self._atlas_uv(ts, j, vsrc[j], vid))
             fcols.append(fcol)
-        uvt3 = np.full((n, 2), -1.0, np.float32)   # -1: no other camera saw it (the shader uses the own texture)
-        for c in np.unique(vsrc[2][vsrc[2] >= 0]):
-            sel = np.flatnonzero(vsrc[2] == c)
-            uv = self.textures.uv[c][vid[sel]]
-            h = self.textures.images[c].shape[0]
-            uvt3[sel, 0] = uv[:, 0] + 0.5 + PAD
-            uvt3[sel, 1] = self._atlas_row0[0][c] + PAD + h - uv[:, 1] - 0.5
+        uvt3 = self._atlas_uv(self.textures, 0, vsrc[2], vid)   # -1: no other camera saw it (own texture)
         data = {"pos": np.ascontiguousarray(self.rig.verts[vid], np.float32),
                 "bidx": np.ascontiguousarray(self._bidx[vid]), "bw": np.ascontiguousarray(self._bw[vid]),
                 "label": (vlab + 1).astype(np.float32), "uvt": uvts[0], "fcol": fcols[0],
                 "uvt2": uvts[1], "fcol2": fcols[1],   # uvt2 / fcol2: read by the anchor variant only
                 "uvt3": uvt3}   # read by the cross-view variant only
         return _vertex_buffer(self._fmt, data), inv.reshape(F, 3).astype(np.int32), data
+
+    def _atlas_uv(self, ts, j, src, vid):
+        """(n, 2) float32 atlas texel coordinates of buffer vertices ``vid`` (mesh vertex ids) in the
+        images ``src`` (n,) of texture set ``ts`` (atlas ``j``: 0 textures, 1 anchor); -1 where ``src``
+        is -1 or ``ts`` is None."""
+        uvt = np.full((len(vid), 2), -1.0, np.float32)
+        if ts is None:
+            return uvt
+        for c in np.unique(src[src >= 0]):
+            sel = np.flatnonzero(src == c)
+            uv = ts.uv[c][vid[sel]]  # OpenCV pixels in camera c's frame
+            h = ts.images[c].shape[0]
+            uvt[sel, 0] = uv[:, 0] + 0.5 + PAD
+            uvt[sel, 1] = self._atlas_row0[j][c] + PAD + h - uv[:, 1] - 0.5
+        return uvt
 
     def learn_textures(self, images, pose, frame=0, root_offset=None, tol=0.01):
         """Learn (7.4) and install textures from this frame's images at ``pose``; returns the TextureSet.
