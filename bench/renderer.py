@@ -3,7 +3,8 @@
 Run:  .venv/bin/python bench/renderer.py [--seconds 3] [--batch 64] [--cycles]
 
 Scene: the sample MakeHuman body, whole and textured (the rest of the body is there as occluder),
-two views of 640x480, searching the left upper arm (its forearm and hand ride along as occluders).
+two views of 640x480, searching the left upper arm (its forearm and hand ride along as occluders),
+skinned as the tracker skins it (``--skinning``, default ``TrackOptions.skinning``).
 Hypotheses are an annealing-like population: random shoulder/elbow rotations (sigma 12 deg) around
 the current pose. The real frames are this renderer's image of a slightly different pose plus
 noise; with ``--cycles`` textures and frames are Cycles renders (slow: minutes on 2 CPU cores).
@@ -58,6 +59,9 @@ def main(argv=None):
     ap.add_argument("--lod-cell", type=float, default=0.01, help="renderer LOD cell (m); 0 = full mesh")
     ap.add_argument("--lod-px", type=float, default=None,
                     help="simplify the mesh to this RMS deviation in pixels instead of clustering (0 = full mesh)")
+    ap.add_argument("--skinning", choices=("linear", "rigid"), default=None,
+                    help="the puppet's skinning (default: the tracker's, TrackOptions.skinning): linear blend in the "
+                         "vertex shader (up to 4 bones) or rigid (the dominant bone, the thesis's)")
     ap.add_argument("--edges", type=float, default=0.0,
                     help="the edge term at this weight (GPUPartRenderer.set_edges; 0 = off): it reads every pass back")
     ap.add_argument("--occluder-cell", type=float, default=0.0, help="moving occluders' LOD cell (m); 0 = image LOD")
@@ -71,6 +75,9 @@ def main(argv=None):
     from mocap_addon.camera import Camera, look_at, make_K
     from mocap_addon.rig import PARTS, load_sample_rig
     from mocap_addon.skeleton import axis_angle, identity_pose
+    from mocap_addon.tracker import DEFAULT_SKINNING
+
+    skinning = args.skinning or DEFAULT_SKINNING
 
     rig = load_sample_rig()
     size = (640, 480)
@@ -87,7 +94,7 @@ def main(argv=None):
     true[fa[0]] = axis_angle([1, 0, 0], np.radians(30))
 
     t0 = time.perf_counter()
-    r = GPUPartRenderer(rig, cams, rigid=True, lod_cell=args.lod_cell, lod_px=args.lod_px,
+    r = GPUPartRenderer(rig, cams, rigid=skinning == "rigid", lod_cell=args.lod_cell, lod_px=args.lod_px,
                         occluder_cell=args.occluder_cell, occluder_px=args.occluder_px)
     r.set_edges(args.edges)
     if args.cycles:
@@ -144,7 +151,7 @@ def main(argv=None):
                 f"lod_px {args.lod_px}: simplified to {r.lod_tol * 1000:.2f} mm RMS")
     lod_text += (f", occluders {args.occluder_cell} m" if not args.occluder_px else
                  f", occluders simplified to {r.occluder_tol * 1000:.2f} mm RMS ({args.occluder_px} px)")
-    lod_text += f", edge term {args.edges:g}"
+    lod_text += f", edge term {args.edges:g}, {skinning} skinning"
     print(f"renderer bench — GPU: {r.renderer_name}")
     print(f"scene: sample body {len(rig.verts)} verts, {r.n_faces} triangles rendered ({lod_text}), "
           f"2 views {size[0]}x{size[1]}, {'Cycles' if args.cycles else 'noise'} textures; part upper_arm_l: "

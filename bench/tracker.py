@@ -237,7 +237,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
                        region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain,
                        edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail,
-                       alt_starts=args.alt_starts, cross_view=args.cross_view)
+                       alt_starts=args.alt_starts, cross_view=args.cross_view, skinning=args.skinning)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
                       still_textures=stills),
@@ -326,8 +326,10 @@ def main(argv=None):
     ap.add_argument("--alt-starts", default=None,
                     help="comma-separated fractions of the predicted change for the other starts scored before each "
                          "part search (TrackOptions.alt_starts; default the tracker's DEFAULT_ALT_STARTS; 'none' = off)")
-    ap.add_argument("--lbs", action="store_true",
-                    help="linear-blend skinning in the renderer and texture learning (default: rigid, the thesis's)")
+    ap.add_argument("--skinning", choices=("linear", "rigid"), default=None,
+                    help="the puppet's skinning in the renderer and texture learning (TrackOptions.skinning; "
+                         "default the tracker's DEFAULT_SKINNING): linear blend or rigid (the thesis's)")
+    ap.add_argument("--lbs", action="store_true", help="the same as --skinning linear (older command lines)")
     ap.add_argument("--oracle-textures", action="store_true",
                     help="diagnostic: learn the textures at the TRUE pose of each frame (drift-free appearance)")
     ap.add_argument("--true-cameras", action="store_true",
@@ -351,9 +353,11 @@ def main(argv=None):
                          ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
                          ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES),
                          ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN), ("scan", T.DEFAULT_SCAN),
-                         ("edge_visibility", T.DEFAULT_EDGE_VISIBILITY), ("cross_view", T.DEFAULT_CROSS_VIEW)):
+                         ("edge_visibility", T.DEFAULT_EDGE_VISIBILITY), ("cross_view", T.DEFAULT_CROSS_VIEW),
+                         ("skinning", "linear" if args.lbs else T.DEFAULT_SKINNING)):
         if getattr(args, opt) is None:
             setattr(args, opt, default)
+    args.lbs = args.skinning == "linear"
     if isinstance(args.alt_starts, str):
         args.alt_starts = () if args.alt_starts == "none" else tuple(float(w) for w in args.alt_starts.split(","))
     log(f"criterion: anchor texture weight {args.anchor}, background "
@@ -361,7 +365,7 @@ def main(argv=None):
         f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
         f"(x {args.forearm_edge_gain} in the forearm searches{', by visibility' if args.edge_visibility else ''}), "
         f"start scan {args.scan}, stills {args.stills}, cross-view term {args.cross_view}, "
-        f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {'linear blend' if args.lbs else 'rigid'}")
+        f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {args.skinning}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]
@@ -436,7 +440,7 @@ def main(argv=None):
                     f"{r['evals_per_frame'] / max(results['sa']['evals_per_frame'], 1e-9):.2f}x the evaluations")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"calibration": cal, "frames": n, "size": [w, h], "click_seed": args.click_seed,
+            json.dump({"calibration": cal, "frames": n, "size": [w, h], "click_seed": args.click_seed, "skinning": args.skinning,
                        "runs": {k: {kk: vv for kk, vv in v.items() if kk != "poses"} for k, v in results.items()}},
                       f, indent=1, default=float)
     return 0

@@ -114,11 +114,28 @@ errors (elbow, swing, twist of both arms) from 105.6 to 91.1 deg against the fir
 
 STILLS_MODES = ("fallback", "first", "off")
 
+SKINNING_MODES = ("linear", "rigid")
+DEFAULT_SKINNING = "linear"
+"""Default skinning of the tracker's puppet (``TrackOptions.skinning``): linear blend, as Blender
+deforms the subject's mesh (the thesis skinned rigidly, each vertex by its dominant bone). On
+bench/tracker.py (annealing seeds 0-15) it lowered the mean sum of the six mean errors from 19.7 to
+17.3 deg (lower in 12 of 16 runs; right twist 5.87 -> 3.83), every bar met in 6 runs against 4; on
+``make demo``'s 320x256 take (seeds 0-7) 87.4 against 90.3, the right arm better in 7 of 8; on the
+160x120 clip of tests/blender/test_track_gpu.py with the CLI's texture refresh (every frame), seeds
+0-7, the right elbow was lost (mean > 15 deg) in 3 runs against 6, with the test's refresh (every 10
+frames) in 4 against none (bench/TRACKING.md)."""
+
 
 def check_stills_mode(mode, label="tracking.stills"):
     """Raise a MocapError naming ``label`` unless ``mode`` is one of :data:`STILLS_MODES`."""
     if mode not in STILLS_MODES:
         raise MocapError(f"{label} {mode!r}: must be one of {', '.join(STILLS_MODES)}", where=label)
+
+
+def check_skinning(mode, label="tracking.skinning"):
+    """Raise a MocapError naming ``label`` unless ``mode`` is one of :data:`SKINNING_MODES`."""
+    if mode not in SKINNING_MODES:
+        raise MocapError(f"{label} {mode!r}: must be one of {', '.join(SKINNING_MODES)}", where=label)
 
 
 def check_weight(label, value, upper=None):
@@ -218,6 +235,12 @@ class TrackOptions:
         itself carries (a twist moves every view's texture alike). It compares colours across cameras
         as they are: cameras whose exposure or white balance differ work against it. 0 = off (the thesis's
         criterion, the default :data:`DEFAULT_CROSS_VIEW`). Used when the renderer has ``set_cross``.
+    skinning : "linear" or "rigid": how the puppet's mesh follows its bones, in the renderer and in
+        texture learning (``GPUPartRenderer(rigid=...)``). "linear" (linear blend by the rig's vertex
+        weights, as Blender deforms the mesh: the forearm's skin twists gradually between elbow and
+        wrist) or "rigid" (each vertex by its dominant bone, the thesis). Default :data:`DEFAULT_SKINNING`.
+        Read by whoever builds the renderer (``blender.track_io.make_renderer``); :func:`track` learns
+        textures with the renderer's skinning.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
         hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
         barely show (the shoulder twist against the forearm twist of a straight arm) keep their
@@ -263,6 +286,7 @@ class TrackOptions:
     torso_warn_factor: float = 1.5
     torso_warn_min: float = 5.0
     cross_view: float = DEFAULT_CROSS_VIEW
+    skinning: str = DEFAULT_SKINNING
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "TrackOptions":
@@ -270,7 +294,7 @@ class TrackOptions:
         known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
                  "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
                  "anchor_detail", "alt_starts", "edges", "forearm_edge_gain", "edge_visibility", "torso_check",
-                 "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min", "cross_view"}
+                 "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min", "cross_view", "skinning"}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")
@@ -285,6 +309,7 @@ class TrackOptions:
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_stills_mode(d.get("stills", DEFAULT_STILLS))
+        check_skinning(d.get("skinning", DEFAULT_SKINNING))
         if not isinstance(d.get("edge_visibility", True), bool):
             raise MocapError(f"tracking.edge_visibility {d['edge_visibility']!r}: must be true or false",
                              where="tracking.edge_visibility")
@@ -530,7 +555,7 @@ class _Objective:
 
 
 def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions | None = None,
-          n_frames: int | None = None, textures=None, rigid=True, root_offset=None,
+          n_frames: int | None = None, textures=None, rigid=None, root_offset=None,
           still_textures=None) -> Iterator[Progress]:
     """Track the arms over a frame sequence.
 
@@ -545,7 +570,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     textures : ``texture.TextureLearner`` or None.  When given, textures are learned on the first
         frame at ``initial_pose`` and refreshed (at the tracked pose) when the learner says so (7.4);
         otherwise the renderer's textures must already be set.
-    rigid : bool, skinning used for texture learning (match the renderer's).
+    rigid : bool or None, skinning used for texture learning; None (default): the renderer's
+        (``renderer.rigid``), else ``options.skinning``.
     root_offset : (4, 4) optional world transform of the root bones (static torso placement).
     still_textures : TextureSet or None, beyond the thesis: the capture stills' texture
         (:func:`mocap_addon.texture.still_textures`, learned on the renderer's triangles with the
@@ -560,6 +586,8 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     TrackResult (the generator's return value, ``StopIteration.value``).
     """
     opt = options or TrackOptions()
+    if rigid is None:
+        rigid = bool(getattr(renderer, "rigid", opt.skinning == "rigid"))
     arms = {s: ArmDofs(rig, s, opt.dofs) for s in opt.arms}
     pose = np.array(initial_pose, dtype=np.float64, copy=True)
     params = {s: a.clip(a.params_from_pose(pose)) for s, a in arms.items()}

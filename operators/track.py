@@ -120,6 +120,15 @@ class MOCAP_OT_track(bpy.types.Operator):
                                    description="How the anchor texture uses the capture photos the subject "
                                                "model was built from")
 
+    skinning: bpy.props.EnumProperty(name="Skinning", default='linear',  # tracker.DEFAULT_SKINNING
+                                     items=(('linear', "Linear blend", "The puppet's mesh follows its bones by "
+                                                                      "the rig's vertex weights, as Blender "
+                                                                      "deforms it"),
+                                            ('rigid', "Rigid", "Each vertex follows its dominant bone only "
+                                                               "(the thesis)")),
+                                     description="How the tracker's puppet mesh follows its bones, in the "
+                                                 "renderer and in the re-learned textures")
+
     _timer = None
     _gen = None
 
@@ -145,7 +154,8 @@ class MOCAP_OT_track(bpy.types.Operator):
                            anchor=self.anchor, anchor_keyframes=self.anchor_keyframes,
                            region=self.region, stills=self.stills, anchor_detail=self.anchor_detail,
                            edges=self.edges, forearm_edge_gain=self.forearm_edge_gain,
-                           edge_visibility=self.edge_visibility, cross_view=self.cross_view)
+                           edge_visibility=self.edge_visibility, cross_view=self.cross_view,
+                           skinning=self.skinning)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

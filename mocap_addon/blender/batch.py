@@ -132,6 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how the anchor uses the texture of the capture photos (the subject model's stills): "
                         "'first' before the keyframes, 'fallback' where no keyframe saw the surface, 'off' "
                         "(default: the tracker's, see README)")
+    t.add_argument("--skinning", choices=("linear", "rigid"), default=None,
+                   help="how the puppet's mesh follows its bones in the renderer and the textures: 'linear' "
+                        "blend by the rig's weights, as Blender deforms it, or 'rigid' by each vertex's dominant "
+                        "bone, the thesis's (default: the tracker's, see README)")
     t.add_argument("--anchor-keyframes", type=int, default=None, metavar="N",
                    help="texture sets the anchor may hold: later frames showing arm surface it never saw are "
                         "added (default: the tracker's, see README; 1 = the first frame's texture only)")

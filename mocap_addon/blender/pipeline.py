@@ -132,6 +132,8 @@ def cmd_track(args, progress):
         over["anchor_keyframes"] = args.anchor_keyframes
     if getattr(args, "stills", None) is not None:
         over["stills"] = args.stills
+    if getattr(args, "skinning", None) is not None:
+        over["skinning"] = args.skinning
     if getattr(args, "edge_visibility", None) is not None:
         over["edge_visibility"] = bool(args.edge_visibility)
     take = load_take(args.take)

@@ -328,9 +328,11 @@ tests/blender/test_track_gpu.py a mean right elbow error over 4 seeds of 3.30 / 
 
 
 def make_renderer(inputs: TrackInputs):
-    """The GPU renderer (``gpu_render.GPUPartRenderer``) for the subject and the tracking cameras."""
+    """The GPU renderer (``gpu_render.GPUPartRenderer``) for the subject and the tracking cameras, skinned
+    as the take's ``tracking.skinning`` says."""
     from .gpu_render import GPUPartRenderer
-    return GPUPartRenderer(inputs.rig, inputs.cameras, rigid=True, occlusion_penalty=OCCLUSION_PENALTY)
+    return GPUPartRenderer(inputs.rig, inputs.cameras, rigid=inputs.options.skinning == "rigid",
+                           occlusion_penalty=OCCLUSION_PENALTY)
 
 
 def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=1, keyer=None):
@@ -357,7 +359,7 @@ def run(inputs: TrackInputs, renderer=None, chunk=10, texture_every=1, keyer=Non
     pending = []
     stills = load_still_textures(inputs, renderer) if inputs.options.anchor > 0 else None
     gen = track(renderer, rig, iter_frames(sources, names, inputs.frames), pose0, inputs.options,
-                n_frames=len(inputs.frames), textures=learner, rigid=True, still_textures=stills)
+                n_frames=len(inputs.frames), textures=learner, still_textures=stills)
     result = None
     try:
         while True:
@@ -428,6 +430,7 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
         "forearm_edge_weight": inputs.options.edges * inputs.options.forearm_edge_gain,
         "edge_weight_by_visibility": inputs.options.edge_visibility,
         "cross_view_weight": inputs.options.cross_view,
+        "skinning": inputs.options.skinning,
         "start_scan": inputs.options.scan,
         "still_views": [c.name for c, _ in inputs.stills],
         "smooth": inputs.options.smooth, "twist_in_forearm": inputs.options.twist_in_forearm,

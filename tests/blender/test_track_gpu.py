@@ -35,7 +35,8 @@ def test_tracks_elbow_on_cycles_footage(clip):
     pre = prepose(rig, cams, clicks, identity_pose(rig))
     from mocap_addon.blender.track_io import OCCLUSION_PENALTY
 
-    r = GPUPartRenderer(rig, cams, occlusion_penalty=OCCLUSION_PENALTY)   # what the CLI and the operator use
+    r = GPUPartRenderer(rig, cams, rigid=TrackOptions().skinning == "rigid",   # what the CLI and the operator use
+                        occlusion_penalty=OCCLUSION_PENALTY)
     learner = TextureLearner(cams, r.faces, rig.vertex_parts(), every=10)
 
     def frames():

@@ -81,6 +81,9 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     assert props["cross_view"].default == pytest.approx(DEFAULT_CROSS_VIEW)
     assert (props["cross_view"].hard_min, props["cross_view"].hard_max) == (0.0, 1.0)
     assert sorted(i.identifier for i in props["stills"].enum_items) == sorted(STILLS_MODES)
+    from mocap_addon.tracker import DEFAULT_SKINNING, SKINNING_MODES
+    assert props["skinning"].default == DEFAULT_SKINNING
+    assert sorted(i.identifier for i in props["skinning"].enum_items) == sorted(SKINNING_MODES)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
     b = rig.bone_names[ArmDofs(rig, "l").fore[0]]

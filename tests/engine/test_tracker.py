@@ -339,6 +339,43 @@ def test_still_textures_and_the_detail_weight_reach_the_anchor(setup, sample_rig
         TrackOptions.from_dict({"anchor_detail": 2.0})
 
 
+def test_textures_are_learned_with_the_renderers_skinning(setup, sample_rig):
+    """The texture learner gets the mesh skinned as the renderer skins it (``renderer.rigid``), and
+    ``TrackOptions.skinning`` when the renderer does not say: linear blend and rigid skinning put the
+    bent arm's vertices in different places, so a mismatch would paint the texture off the surface."""
+    from mocap_addon.skeleton import skin
+    from mocap_addon.texture import TextureLearner
+
+    cams, arms, P, poses, start = setup
+    rig = sample_rig
+
+    class Spy(TextureLearner):
+        def update(self, frame, verts, images, force=False, depth=None):
+            seen.append(np.array(verts))
+            return super().update(frame, verts, images, force=force, depth=depth)
+
+    def frames(n):
+        for f in range(n):
+            yield f + 1, {c.name: np.full((240, 320, 3), f, np.uint8) for c in cams}
+
+    lbs, rigid = skin(rig, start, rigid=False), skin(rig, start, rigid=True)
+    assert np.abs(lbs - rigid).max() > 0.005              # the two skinnings differ at the start pose
+    for renderer_rigid, skinning, want in ((True, "linear", rigid), (False, "rigid", lbs), (None, "rigid", rigid),
+                                           (None, "linear", lbs)):
+        seen = []
+        r = MockRenderer(rig, cams, poses)
+        if renderer_rigid is not None:
+            r.rigid = renderer_rigid
+        opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=6, seed=1), torso_check=False, arms=("l",),
+                           anchor=0.0, skinning=skinning)
+        run(track(r, rig, frames(1), start, opt, textures=Spy(cams, rig.faces, rig.vertex_parts())))
+        assert np.allclose(seen[0], want)                 # the first frame's texture, at the start pose
+    assert TrackOptions().skinning == "linear"
+    assert TrackOptions.from_dict({"skinning": "rigid"}).skinning == "rigid"
+    with pytest.raises(MocapError, match="tracking.skinning"):
+        TrackOptions.from_dict({"skinning": "dqs"})
+
+
 def test_alt_starts_score_other_starts_in_one_pass(setup, sample_rig):
     """``alt_starts``: before a part search the frame's start and the other starts are scored in one
     batch and the search begins at the best. With a 3-evaluation budget (the initial simplex only) the
