@@ -143,11 +143,18 @@ def rotvec_to_matrix(v) -> np.ndarray:
 
 
 def axis_rotation(axis: int, angle) -> np.ndarray:
-    """(..., 3, 3) rotations of ``angle (...)`` radians about the local axis 0=x, 1=y, 2=z."""
+    """(..., 3, 3) rotations of ``angle (...)`` radians about the local axis 0=x, 1=y, 2=z (closed form:
+    cos and sin in the plane of the other two axes, a quarter of the Rodrigues formula's time)."""
     angle = np.asarray(angle, dtype=np.float64)
-    v = np.zeros(angle.shape + (3,))
-    v[..., axis] = angle
-    return rotvec_to_matrix(v)
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros(angle.shape + (3, 3))
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    R[..., axis, axis] = 1.0
+    R[..., i, i] = c
+    R[..., j, j] = c
+    R[..., i, j] = -s
+    R[..., j, i] = s
+    return R
 
 
 def matrix_to_quat(R) -> np.ndarray:

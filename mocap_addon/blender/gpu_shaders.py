@@ -34,10 +34,12 @@ vec3 skin_pos(int k)
               dot(texelFetch(bones, ivec2(3 * b0 + 1, k), 0), p),
               dot(texelFetch(bones, ivec2(3 * b0 + 2, k), 0), p));
 #else
+  /* the weights come sorted, strongest first, zero-padded (gpu_render._top4): stop at the first zero,
+     so a run of vertices with one or two bones fetches one or two matrices */
   vec3 o = vec3(0.0);
   for (int i = 0; i < 4; i++) {
     float w = bw[i];
-    if (w == 0.0) continue;
+    if (w == 0.0) break;
     int b = int(bidx[i] + 0.5);
     vec4 r0 = texelFetch(bones, ivec2(3 * b + 0, k), 0);
     vec4 r1 = texelFetch(bones, ivec2(3 * b + 1, k), 0);

@@ -97,3 +97,18 @@ def test_config_from_take_blocks():
         JointConfig.from_take({"knee": {"flexion": [0, 1]}})
     with pytest.raises(MocapError, match="wrist"):
         JointConfig.from_take({}, ["wrist"])
+
+
+def test_axis_rotation_is_the_right_handed_rotation_about_the_axis():
+    """``axis_rotation`` (closed form) against Rodrigues' formula and a quarter turn worked by hand."""
+    from mocap_addon.joints import axis_rotation, rotvec_to_matrix
+
+    a = np.random.default_rng(0).uniform(-3.0, 3.0, (4, 5))
+    for axis in range(3):
+        v = np.zeros(a.shape + (3,))
+        v[..., axis] = a
+        assert np.allclose(axis_rotation(axis, a), rotvec_to_matrix(v), atol=1e-14)
+    # a quarter turn about z takes x to y, about x takes y to z, about y takes z to x
+    for axis, src, dst in ((2, 0, 1), (0, 1, 2), (1, 2, 0)):
+        e = np.eye(3)[src]
+        assert np.allclose(axis_rotation(axis, np.pi / 2) @ e, np.eye(3)[dst], atol=1e-15)

@@ -243,6 +243,27 @@ def test_batched_skinning_equals_per_pose_fk(sample_rig):
         assert np.allclose(S[k], skinning_matrices(rig, P[k]), atol=1e-12)
 
 
+def test_skin_is_the_weighted_sum_of_the_bones_transforms(sample_rig):
+    """``skin`` (linear blend) against its definition, vertex by vertex: sum over bones of weight x
+    (skinning matrix applied to the rest vertex); rigid skinning: the dominant bone's transform alone."""
+    from mocap_addon.skeleton import skin
+
+    rig = sample_rig
+    rng = np.random.default_rng(1)
+    P = identity_pose(rig)
+    for b in range(rig.n_bones):
+        a = rng.normal(0, 0.3, 3)
+        P[b] = axis_angle(a, np.linalg.norm(a))
+    S = skinning_matrices(rig, P)
+    vi = rng.choice(len(rig.verts), 200, replace=False)
+    h = np.c_[rig.verts[vi], np.ones(len(vi))]
+    want = np.einsum("vb,bvi->vi", rig.weights[vi].astype(np.float64), np.einsum("bij,vj->bvi", S[:, :3], h))
+    assert np.allclose(skin(rig, P)[vi], want, atol=1e-12)
+    d = rig.dominant_bone()[vi]
+    assert np.allclose(skin(rig, P, rigid=True)[vi], np.einsum("vij,vj->vi", S[d, :3], h), atol=1e-12)
+    assert np.abs(skin(rig, P)[vi] - skin(rig, P, rigid=True)[vi]).max() > 1e-3   # the two differ
+
+
 def test_cluster_faces_keeps_vertices_and_thins_hands(sample_rig):
     rig = sample_rig
     parts = rig.vertex_parts()
