@@ -207,7 +207,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
     from mocap_addon.blender.track_io import OCCLUSION_PENALTY
 
     penalty = OCCLUSION_PENALTY if args.penalty is None else args.penalty
-    renderer = GPUPartRenderer(rig, cams, rigid=not args.lbs, occlusion_penalty=penalty, lod_px=args.lod_px,
+    rigid = args.skinning == "rigid"
+    renderer = GPUPartRenderer(rig, cams, rigid=rigid, occlusion_penalty=penalty, lod_px=args.lod_px,
                                occluder_px=args.occluder_px)
     learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
     stills = None
@@ -215,7 +216,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
         stills = stills_texture(rig, renderer, args.still_cams, fx, scale=args.scale)
     frames = [int(f) for f in fx["frames"][:args.frames]]
     if args.oracle_textures:
-        learner = OracleTextures(learner, rig, truth, frames, not args.lbs)
+        learner = OracleTextures(learner, rig, truth, frames, rigid)
 
     def images():
         for f in frames:
@@ -239,7 +240,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail,
                        alt_starts=args.alt_starts, cross_view=args.cross_view, skinning=args.skinning)
     t0 = time.perf_counter()
-    res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=not args.lbs,
+    res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=rigid,
                       still_textures=stills),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
     wall = time.perf_counter() - t0
@@ -357,7 +358,6 @@ def main(argv=None):
                          ("skinning", "linear" if args.lbs else T.DEFAULT_SKINNING)):
         if getattr(args, opt) is None:
             setattr(args, opt, default)
-    args.lbs = args.skinning == "linear"
     if isinstance(args.alt_starts, str):
         args.alt_starts = () if args.alt_starts == "none" else tuple(float(w) for w in args.alt_starts.split(","))
     log(f"criterion: anchor texture weight {args.anchor}, background "
@@ -440,7 +440,8 @@ def main(argv=None):
                     f"{r['evals_per_frame'] / max(results['sa']['evals_per_frame'], 1e-9):.2f}x the evaluations")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"calibration": cal, "frames": n, "size": [w, h], "click_seed": args.click_seed, "skinning": args.skinning,
+            json.dump({"calibration": cal, "frames": n, "size": [w, h], "click_seed": args.click_seed,
+                       "skinning": args.skinning,
                        "runs": {k: {kk: vv for kk, vv in v.items() if kk != "poses"} for k, v in results.items()}},
                       f, indent=1, default=float)
     return 0
