@@ -225,7 +225,8 @@ class GPUPartRenderer:
     cameras : list[Camera]
         The tracking views (``Camera.name`` = view name, ``Camera.size`` = video size).
     rigid : bool
-        Rigid skinning by the dominant bone (thesis) or linear-blend skinning.
+        Rigid skinning by the dominant bone (thesis) or linear-blend skinning (up to 4 bones per
+        vertex; what the tracker uses by default, ``TrackOptions.skinning``).
     occlusion_penalty : float
         See :func:`mocap_addon.criterion.combine`.
     max_batch : int
