@@ -126,16 +126,11 @@ bench/tracker.py (annealing seeds 0-15) it lowered the mean sum of the six mean 
 frames) in 4 against none (bench/TRACKING.md)."""
 
 
-def check_stills_mode(mode, label="tracking.stills"):
-    """Raise a MocapError naming ``label`` unless ``mode`` is one of :data:`STILLS_MODES`."""
-    if mode not in STILLS_MODES:
-        raise MocapError(f"{label} {mode!r}: must be one of {', '.join(STILLS_MODES)}", where=label)
-
-
-def check_skinning(mode, label="tracking.skinning"):
-    """Raise a MocapError naming ``label`` unless ``mode`` is one of :data:`SKINNING_MODES`."""
-    if mode not in SKINNING_MODES:
-        raise MocapError(f"{label} {mode!r}: must be one of {', '.join(SKINNING_MODES)}", where=label)
+def check_choice(label, value, choices):
+    """Raise a MocapError naming ``label`` unless ``value`` is one of ``choices`` (e.g.
+    :data:`STILLS_MODES`, :data:`SKINNING_MODES`)."""
+    if value not in choices:
+        raise MocapError(f"{label} {value!r}: must be one of {', '.join(choices)}", where=label)
 
 
 def check_weight(label, value, upper=None):
@@ -308,8 +303,8 @@ class TrackOptions:
                       ("background", None), ("edges", None), ("forearm_edge_gain", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
-        check_stills_mode(d.get("stills", DEFAULT_STILLS))
-        check_skinning(d.get("skinning", DEFAULT_SKINNING))
+        check_choice("tracking.stills", d.get("stills", DEFAULT_STILLS), STILLS_MODES)
+        check_choice("tracking.skinning", d.get("skinning", DEFAULT_SKINNING), SKINNING_MODES)
         if not isinstance(d.get("edge_visibility", True), bool):
             raise MocapError(f"tracking.edge_visibility {d['edge_visibility']!r}: must be true or false",
                              where="tracking.edge_visibility")
