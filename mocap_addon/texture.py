@@ -191,8 +191,8 @@ class TextureSet:
         for r in np.unique(rank):
             idx = np.flatnonzero(rank == r)
             own = idx[owner[idx] == view]
-            best = idx[np.argmax(area[idx], axis=0)]
-            choice = np.where(area[best, np.arange(F)] > 0, best, -1)
+            best = _largest(area[idx])
+            choice = np.where(best >= 0, idx[np.maximum(best, 0)], -1)
             if len(own):
                 vis = self.face_visible[own]
                 choice = np.where(vis.any(axis=0), own[np.argmax(vis, axis=0)], choice)
@@ -206,9 +206,13 @@ class TextureSet:
         viewpoint, so it matches ``view``'s image only at the right pose (the cross-view term,
         ``GPUPartRenderer.set_cross``)."""
         owner = np.arange(len(self.face_area)) if self.owner is None else np.asarray(self.owner)
-        area = np.where(self.face_visible & (owner != view)[:, None], self.face_area, 0.0)
-        best = np.argmax(area, axis=0)
-        return np.where(area[best, np.arange(area.shape[1])] > 0, best, -1)
+        return _largest(np.where(self.face_visible & (owner != view)[:, None], self.face_area, 0.0))
+
+
+def _largest(area):
+    """(F,) int row of each column's largest entry of ``area`` (n, F), -1 where none is positive."""
+    best = np.argmax(area, axis=0)
+    return np.where(area[best, np.arange(area.shape[1])] > 0, best, -1)
 
 
 def learn_textures(cameras, images, verts, faces, vertex_parts=None, n_parts=15, frame=0, depth=None,

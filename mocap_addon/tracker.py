@@ -23,7 +23,7 @@ part is measured every frame and a warning is raised when it rises well above it
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Iterable, Iterator
 
 import numpy as np
@@ -286,10 +286,7 @@ class TrackOptions:
     @classmethod
     def from_dict(cls, d: dict | None) -> "TrackOptions":
         d = dict(d or {})
-        known = {"arms", "search", "dofs", "predict", "score_children", "hand_in_forearm", "twist_in_forearm",
-                 "scan", "step_scale", "background", "smooth", "anchor", "anchor_keyframes", "region", "stills",
-                 "anchor_detail", "alt_starts", "edges", "forearm_edge_gain", "edge_visibility", "torso_check",
-                 "torso_check_every", "polish_evals", "torso_warn_factor", "torso_warn_min", "cross_view", "skinning"}
+        known = {f.name for f in fields(cls)}
         bad = sorted(set(d) - known)
         if bad:
             raise MocapError(f"unknown tracking option(s) {bad}; known: {sorted(known)}", where="tracking")

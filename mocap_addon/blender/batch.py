@@ -76,6 +76,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from ..tracker import SKINNING_MODES, STILLS_MODES
+
     p = _Parser(prog="markerless_mocap", description="Markerless Mocap batch commands")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -128,11 +130,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--anchor-detail", type=float, default=None, metavar="D",
                    help="weight 0..1 of the anchor's detail term (high-pass grey images, which shading "
                         "changes leave alone) in the error against the anchor (default: the tracker's, see README)")
-    t.add_argument("--stills", choices=("fallback", "first", "off"), default=None,
+    t.add_argument("--stills", choices=STILLS_MODES, default=None,
                    help="how the anchor uses the texture of the capture photos (the subject model's stills): "
                         "'first' before the keyframes, 'fallback' where no keyframe saw the surface, 'off' "
                         "(default: the tracker's, see README)")
-    t.add_argument("--skinning", choices=("linear", "rigid"), default=None,
+    t.add_argument("--skinning", choices=SKINNING_MODES, default=None,
                    help="how the puppet's mesh follows its bones in the renderer and the textures: 'linear' "
                         "blend by the rig's weights, as Blender deforms it, or 'rigid' by each vertex's dominant "
                         "bone, the thesis's (default: the tracker's, see README)")
