@@ -99,7 +99,8 @@ def combine(error_sum, visible, unoccluded, occlusion_penalty=DEFAULT_OCCLUSION_
     with np.errstate(invalid="ignore", divide="ignore"):
         err = np.where(N > 0, error_sum.sum(axis=1) / np.maximum(N, 1), np.nan)
         V = np.where(U > 0, N / np.maximum(U, 1), 0.0)
-    E = np.where(N > 0, np.nan_to_num(err) + occlusion_penalty * (1.0 - V), 255.0 + occlusion_penalty)
+        # err is finite wherever N > 0 (the only place it is used)
+        E = np.where(N > 0, err + occlusion_penalty * (1.0 - V), 255.0 + occlusion_penalty)
     return EvalResult(E=E, error=err, visible=visible, unoccluded=unoccluded, error_sum=error_sum,
                       occlusion_ratio=V, low_confidence=V < LOW_CONFIDENCE_V)
 

@@ -101,30 +101,33 @@ def _inv_rest(rig, rest):
     return inv
 
 
-def skin(rig, pose, verts=None, rigid=False, root_offset=None) -> np.ndarray:
+def skin(rig, pose, verts=None, rigid=False, root_offset=None, ids=None, S=None) -> np.ndarray:
     """Posed vertex positions.
 
     Parameters
     ----------
     rig : Rig
     pose : (B, 3, 3) local rotations.
-    verts : (V, 3) rest positions (default ``rig.verts``).
+    verts : (V, 3) rest positions (default ``rig.verts``, or its rows ``ids``).
     rigid : bool — each vertex follows its dominant bone only (the thesis's rigid skinning);
         otherwise linear-blend skinning with ``rig.weights``.
+    ids : (n,) int, optional — pose only these vertices of the rig (their weights and dominant bones).
+    S : (B, 4, 4) optional — ``skinning_matrices(rig, pose, root_offset)`` when the caller has them.
 
     Returns
     -------
-    (V, 3) float64 posed positions.
+    (V, 3) float64 posed positions (``(n, 3)`` with ``ids``).
     """
-    S = skinning_matrices(rig, pose, root_offset)
-    v = rig.verts if verts is None else verts
+    S = skinning_matrices(rig, pose, root_offset) if S is None else S
+    v = (rig.verts if ids is None else rig.verts[ids]) if verts is None else verts
     if rigid:
-        d = rig.dominant_bone()
+        d = rig.dominant_bone() if ids is None else rig.dominant_bone()[ids]
         return np.einsum("vij,vj->vi", S[d, :3, :3], v) + S[d, :3, 3]
     # (V, B) x (B, 12) -> (V, 3, 4) blended matrices (one BLAS product: ~6x faster than the einsum),
     # then applied to each vertex
     B = S.shape[0]
-    A = (rig.weights @ S[:, :3, :].reshape(B, 12)).reshape(-1, 3, 4)
+    W = rig.weights if ids is None else rig.weights[ids]
+    A = (W @ S[:, :3, :].reshape(B, 12)).reshape(-1, 3, 4)
     return (A[:, :, :3] @ v[:, :, None])[..., 0] + A[:, :, 3]
 
 

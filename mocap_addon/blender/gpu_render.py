@@ -336,7 +336,7 @@ class GPUPartRenderer:
         self.region_weight = 0.0
         self.cross_weight = 0.0
         self.edge_weight = 0.0
-        self._frame_grad = [None] * len(self.cameras)   # per view, made when the edge term needs it
+        self._frame_grad = None   # the edge term's gradients (_grads), made when it needs them
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
         self._vbo, self._corner, self._vdata = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
@@ -531,22 +531,30 @@ class GPUPartRenderer:
             raise MocapError(f"edge weight must be >= 0, got {weight}")
         self.edge_weight = float(weight)
 
-    def _grad(self, v):
-        """(gx, gy) float32 gradient images of view ``v``'s frame, image coordinates (row 0 = top)."""
-        if self._frame_grad[v] is None:
+    def _grads(self):
+        """The edge term's frame gradients, every view's raveled and concatenated: (gx, gy) float32 (n,)
+        and (nV,) int64 offsets of each view's image in them (view ``v``'s pixel (row, col) is at
+        ``off[v] + row * W_v + col``); made once per frame. The gradient: the grey frame smoothed by
+        :data:`EDGE_SIGMA_PX`, Sobel / 8 (intensity units per pixel, image rows down)."""
+        if self._frame_grad is None:
             import cv2
 
-            g = cv2.cvtColor(np.ascontiguousarray(self._frame[v]), cv2.COLOR_RGB2GRAY).astype(np.float32)
-            g = cv2.GaussianBlur(g, (0, 0), EDGE_SIGMA_PX)
-            self._frame_grad[v] = (cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0,
-                                   cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0)
-        return self._frame_grad[v]
+            gx, gy = [], []
+            for f in self._frame:
+                g = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2GRAY).astype(np.float32)
+                g = cv2.GaussianBlur(g, (0, 0), EDGE_SIGMA_PX)
+                gx.append((cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0).ravel())
+                gy.append((cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0).ravel())
+            off = np.cumsum([0] + [len(a) for a in gx[:-1]]).astype(np.int64)
+            self._frame_grad = (np.concatenate(gx), np.concatenate(gy), off)
+        return self._frame_grad
 
     def _edge_sums(self, img, K, nV, tw, th, ncols, shifts):
         """Edge term sums of one pass: (K, nV) sum of |grad I . n| over the outline pixels, and their count.
 
         ``img`` (FH, FW, 4) the pass read back (GL rows); channel 1 = visible part pixel, 2 = part
-        projection."""
+        projection. Tile ``v K + k`` holds hypothesis ``k`` in view ``v``; all views' outline pixels are
+        gathered and summed at once (per tile in framebuffer row order)."""
         import cv2
 
         vis = img[..., 1] > 0.5
@@ -554,30 +562,29 @@ class GPUPartRenderer:
         # covered = the pixel and its 4 neighbours in the projection (tiles keep an empty margin)
         cover = cv2.erode(m, _CROSS, borderType=cv2.BORDER_REPLICATE) > 0.5
         ys, xs = np.nonzero(vis & ~cover)
-        sums = np.zeros((K, nV))
-        cnt = np.zeros((K, nV))
+        n = K * nV
+        tile = (ys // th) * ncols + xs // tw
+        if len(tile) and tile.max() >= n:   # nothing is drawn outside the K nV tiles; be safe
+            keep = tile < n
+            ys, xs, tile = ys[keep], xs[keep], tile[keep]
         if len(ys) == 0:
-            return sums, cnt
+            return np.zeros((K, nV)), np.zeros((K, nV))
         ms = cv2.GaussianBlur(m, (0, 0), 1.0)
         nx = cv2.Sobel(ms, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]
         ny = -cv2.Sobel(ms, cv2.CV_32F, 0, 1, ksize=3)[ys, xs]   # GL rows go up, image rows down
         nn = np.hypot(nx, ny) + 1e-6
-        tile = (ys // th) * ncols + xs // tw
         v_of, k_of = tile // K, tile % K
-        for v in range(nV):
-            sel = np.flatnonzero(v_of == v)
-            if not len(sel):
-                continue
-            x0, y0, x1, y1 = self._part["views"][v]["roi"]
-            k = k_of[sel]
-            px = (xs[sel] - shifts[k, v, 0]).astype(np.int64)        # ROI-GL coordinates
-            py = (ys[sel] - shifts[k, v, 1]).astype(np.int64)
-            col = np.clip(x0 + px, 0, self.cameras[v].size[0] - 1)
-            row = np.clip(y1 - 1 - py, 0, self.cameras[v].size[1] - 1)
-            gx, gy = self._grad(v)
-            a = np.abs(gx[row, col] * nx[sel] + gy[row, col] * ny[sel]) / nn[sel]
-            sums[:, v] = np.bincount(k, weights=a, minlength=K)
-            cnt[:, v] = np.bincount(k, minlength=K)
+        P = self._part
+        roi, size = P["roi_px"], P["img_size"]   # (nV, 4) x0, y0, x1, y1; (nV, 2) W, H
+        px = (xs - shifts[k_of, v_of, 0]).astype(np.int64)        # ROI-GL coordinates
+        py = (ys - shifts[k_of, v_of, 1]).astype(np.int64)
+        col = np.clip(roi[v_of, 0] + px, 0, size[v_of, 0] - 1)
+        row = np.clip(roi[v_of, 3] - 1 - py, 0, size[v_of, 1] - 1)
+        gx, gy, off = self._grads()
+        at = off[v_of] + row * size[v_of, 0] + col
+        a = np.abs(gx[at] * nx + gy[at] * ny) / nn
+        sums = np.bincount(tile, weights=a, minlength=n).reshape(nV, K).T
+        cnt = np.bincount(tile, minlength=n).reshape(nV, K).T.astype(np.float64)
         return sums, cnt
 
     def _rebuild_vbos(self):
@@ -621,7 +628,7 @@ class GPUPartRenderer:
             frame.append(img[..., :3])
         self._frame = frame
         self._frame_hp = None   # the detail term's high-pass, made when a part search needs it
-        self._frame_grad = [None] * len(self.cameras)  # the edge term's image gradients, likewise
+        self._frame_grad = None   # the edge term's image gradients (_grads), likewise
 
     def set_background(self, plates, weight, match=BACKGROUND_MATCH) -> None:
         """Background plates for the criterion's background term (``background.BackgroundPlates``).
@@ -822,7 +829,6 @@ class GPUPartRenderer:
         stat_faces = np.flatnonzero(~face_moving & fine)
         mask_bits = int(sum(1 << (int(p) + 1) for p in set(mask_parts)))
         S0 = skinning_matrices(rig, pose, root_offset)
-        posed = skin(rig, pose, rigid=self.rigid, root_offset=root_offset)
         # bone boxes for per-hypothesis windows: rest-space AABB of the scored corners each bone drives
         # (with rigid skinning the vertices' dominant bones only: the shader moves a vertex by that bone
         # alone; with linear blending every weighted bone: a blended vertex lies in the hull of its
@@ -841,7 +847,8 @@ class GPUPartRenderer:
         # reachable sphere around the first search bone's head
         G = S0 @ np.concatenate([np.c_[rig.bone_heads, np.ones(rig.n_bones)][:, :, None]], axis=0)
         centre = G[search_bones[0], :3, 0]
-        radius = 1.05 * np.max(np.linalg.norm(posed[mv] - centre, axis=1)) + 0.02 if len(mv) else 0.0
+        posed = skin(rig, pose, rigid=self.rigid, ids=mv, S=S0)   # the scored vertices only
+        radius = 1.05 * np.max(np.linalg.norm(posed - centre, axis=1)) + 0.02 if len(mv) else 0.0
         # scored moving triangles and moving occluders (drawn first, depth only, cheap fragments)
         mov_sc, mov_occ = mov_faces[in_mask[mov_faces]], mov_faces[~in_mask[mov_faces]]
         views = []
@@ -872,7 +879,8 @@ class GPUPartRenderer:
                           n_static_faces=len(stat_faces),
                           # (nV, 3, 4) K [R | t] (ideal pinhole, as rendered) and (nV, 4) int ROIs (x0, y0, x1, y1)
                           proj=np.stack([c.K @ np.c_[c.R, c.t] for c in self.cameras]),
-                          roi_px=np.array([v["roi"] for v in views], np.int64))
+                          roi_px=np.array([v["roi"] for v in views], np.int64),
+                          img_size=np.array([c.size for c in self.cameras], np.int64))
         gpu.state.depth_test_set("NONE")
 
     def _sphere_roi(self, cam, centre, radius):

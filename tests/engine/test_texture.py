@@ -262,6 +262,11 @@ def test_skin_is_the_weighted_sum_of_the_bones_transforms(sample_rig):
     d = rig.dominant_bone()[vi]
     assert np.allclose(skin(rig, P, rigid=True)[vi], np.einsum("vij,vj->vi", S[d, :3], h), atol=1e-12)
     assert np.abs(skin(rig, P)[vi] - skin(rig, P, rigid=True)[vi]).max() > 1e-3   # the two differ
+    # a vertex subset (``ids``, with the caller's skinning matrices) poses those vertices only
+    for rigid in (False, True):
+        sub = skin(rig, P, rigid=rigid, ids=vi, S=S)
+        assert sub.shape == (len(vi), 3)
+        assert np.allclose(sub, skin(rig, P, rigid=rigid)[vi], atol=1e-12)
 
 
 def test_cluster_faces_keeps_vertices_and_thins_hands(sample_rig):
