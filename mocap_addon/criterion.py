@@ -96,11 +96,11 @@ def combine(error_sum, visible, unoccluded, occlusion_penalty=DEFAULT_OCCLUSION_
     unoccluded = np.maximum(unoccluded, visible)
     N = visible.sum(axis=1)
     U = unoccluded.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        err = np.where(N > 0, error_sum.sum(axis=1) / np.maximum(N, 1), np.nan)
-        V = np.where(U > 0, N / np.maximum(U, 1), 0.0)
-        # err is finite wherever N > 0 (the only place it is used)
-        E = np.where(N > 0, err + occlusion_penalty * (1.0 - V), 255.0 + occlusion_penalty)
+    # no division by zero (the denominators are at least 1); err is finite wherever N > 0, the only
+    # place E uses it
+    err = np.where(N > 0, error_sum.sum(axis=1) / np.maximum(N, 1), np.nan)
+    V = np.where(U > 0, N / np.maximum(U, 1), 0.0)
+    E = np.where(N > 0, err + occlusion_penalty * (1.0 - V), 255.0 + occlusion_penalty)
     return EvalResult(E=E, error=err, visible=visible, unoccluded=unoccluded, error_sum=error_sum,
                       occlusion_ratio=V, low_confidence=V < LOW_CONFIDENCE_V)
 
@@ -230,23 +230,47 @@ def batched_skinning(rig, pose, poses, moving, root_offset=None, G0=None, inv_re
     Returns
     -------
     S : (K, B, 4, 4) float64 rest -> posed matrices (static bones equal those of ``pose``).
-    """
-    from .skeleton import forward_kinematics, rest_matrices
 
-    poses = np.asarray(poses, dtype=np.float64)
-    K, B = poses.shape[:2]
-    rest = rest_matrices(rig) if rest is None else rest
-    inv_rest = np.linalg.inv(rest) if inv_rest is None else inv_rest
-    G0 = forward_kinematics(rig, pose, root_offset) if G0 is None else G0
-    G = np.broadcast_to(G0, (K, B, 4, 4)).copy()
-    L = np.zeros((K, 4, 4))
-    L[:, 3, 3] = 1.0
-    for b in np.flatnonzero(moving):  # only the moving bones (a handful), vectorised over K
-        p = rig.bone_parents[b]
-        L[:, :3, :3] = poses[:, b]
-        if p < 0:
-            base = rest[b] if root_offset is None else root_offset @ rest[b]
-            G[:, b] = base @ L
-        else:
-            G[:, b] = (G[:, p] @ (inv_rest[p] @ rest[b])) @ L
-    return G @ inv_rest
+    A renderer that evaluates many hypotheses against one reference pose builds a
+    :class:`SkinningPlan` once instead (the same matrices, the per-pose constants computed once).
+    """
+    return SkinningPlan(rig, pose, moving, root_offset, G0=G0, inv_rest=inv_rest, rest=rest)(poses)
+
+
+class SkinningPlan:
+    """:func:`batched_skinning` for one reference pose and set of moving bones, its constants computed
+    once: the static bones' skinning matrices and, per moving bone, the parent-to-bone rest offset.
+    ``plan(poses)`` with ``poses`` (K, B, 3, 3) returns the (K, B, 4, 4) skinning matrices."""
+
+    def __init__(self, rig, pose, moving, root_offset=None, G0=None, inv_rest=None, rest=None):
+        from .skeleton import forward_kinematics, rest_matrices
+
+        rest = rest_matrices(rig) if rest is None else rest
+        self.inv_rest = np.linalg.inv(rest) if inv_rest is None else inv_rest
+        self.G0 = forward_kinematics(rig, pose, root_offset) if G0 is None else G0
+        self.S0 = self.G0 @ self.inv_rest
+        self.moving = np.flatnonzero(moving)
+        # per moving bone (parents before children): its parent (-1 = root) and the matrix the parent's
+        # posed transform is multiplied by before the bone's local rotation
+        self.chain = []
+        for b in self.moving:
+            p = int(rig.bone_parents[b])
+            if p < 0:
+                base = rest[b] if root_offset is None else root_offset @ rest[b]
+            else:
+                base = self.inv_rest[p] @ rest[b]
+            self.chain.append((int(b), p, base))
+        self._inv_mov = self.inv_rest[self.moving]
+
+    def __call__(self, poses) -> np.ndarray:
+        poses = np.asarray(poses, dtype=np.float64)
+        K, B = poses.shape[:2]
+        G = np.broadcast_to(self.G0, (K, B, 4, 4)).copy()
+        L = np.zeros((K, 4, 4))
+        L[:, 3, 3] = 1.0
+        for b, p, base in self.chain:  # only the moving bones (a handful), vectorised over K
+            L[:, :3, :3] = poses[:, b]
+            G[:, b] = base @ L if p < 0 else (G[:, p] @ base) @ L
+        S = np.broadcast_to(self.S0, (K, B, 4, 4)).copy()
+        S[:, self.moving] = G[:, self.moving] @ self._inv_mov
+        return S

@@ -32,11 +32,9 @@ Projection: ``gpu_util.view_projection`` reproduces ``Camera.project`` (OpenCV p
 """
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
-from ..criterion import DEFAULT_OCCLUSION_PENALTY, EvalResult, batched_skinning, combine, subtree
+from ..criterion import DEFAULT_OCCLUSION_PENALTY, EvalResult, SkinningPlan, combine, subtree
 from ..errors import MocapError
 from ..rig import PARTS
 from ..mesh_lod import cluster_faces, rigid_groups, simplify_faces
@@ -561,7 +559,7 @@ class GPUPartRenderer:
         m = (img[..., 2] > 0.5).astype(np.float32)
         # covered = the pixel and its 4 neighbours in the projection (tiles keep an empty margin)
         cover = cv2.erode(m, _CROSS, borderType=cv2.BORDER_REPLICATE) > 0.5
-        ys, xs = np.nonzero(vis & ~cover)
+        ys, xs = np.divmod(np.flatnonzero(vis & ~cover), img.shape[1])   # row-major, as np.nonzero
         n = K * nV
         tile = (ys // th) * ncols + xs // tw
         if len(tile) and tile.max() >= n:   # nothing is drawn outside the K nV tiles; be safe
@@ -874,7 +872,9 @@ class GPUPartRenderer:
         # the static batch key is per renderer; drop it so the next part re-creates its IBO
         for v in range(len(self.cameras)):
             self._ibo_cache.pop((v, ("static", id(self))), None)
-        self._part = dict(pose=pose, moving=moving, G0=forward_kinematics(rig, pose, root_offset), mask_bits=mask_bits, boxes=boxes, box_bones=used,
+        skin_plan = SkinningPlan(rig, pose, moving, root_offset, G0=forward_kinematics(rig, pose, root_offset),
+                                 inv_rest=self._inv_rest, rest=self._rest)
+        self._part = dict(pose=pose, moving=moving, skin=skin_plan, mask_bits=mask_bits, boxes=boxes, box_bones=used,
                           views=views, root_offset=root_offset, n_moving_faces=len(mov_faces),
                           n_static_faces=len(stat_faces),
                           # (nV, 3, 4) K [R | t] (ideal pinhole, as rendered) and (nV, 4) int ROIs (x0, y0, x1, y1)
@@ -932,7 +932,7 @@ class GPUPartRenderer:
         if self.edge_weight > 0:
             n = sums[..., 4].sum(axis=1)
             edge = np.where(n > 0, sums[..., 3].sum(axis=1) / np.maximum(n, 1), 0.0)
-            res = replace(res, E=res.E - self.edge_weight * edge)
+            res.E = res.E - self.edge_weight * edge
         return res
 
     def _evaluate(self, poses):
@@ -940,8 +940,7 @@ class GPUPartRenderer:
 
         P = self._part
         K, nV = len(poses), len(self.cameras)
-        S = batched_skinning(self.rig, P["pose"], poses, P["moving"], P["root_offset"], G0=P["G0"],
-                             inv_rest=self._inv_rest, rest=self._rest)
+        S = P["skin"](poses)
         win = self._windows(S)
         # window origins aligned to ALIGN px (relative to the ROI's bottom-left, itself aligned to the
         # image) keep the fragment quads/blocks, hence mipmap LOD, identical whatever tile a hypothesis
