@@ -125,10 +125,11 @@ _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
 
 
 def _tile_sums(img, nrows, th, ncols, tw):
-    """(nrows * ncols, 4) float64 sums of the ``th x tw`` tiles of ``img`` ((nrows th, ncols tw, 4)), tile
-    order row-major. Summing one axis at a time is ~6x faster than numpy's two-axis reduction."""
-    t = img.astype(np.float64).reshape(nrows, th, ncols, tw, 4)
-    return t.sum(axis=1).sum(axis=2).reshape(-1, 4)
+    """(nrows * ncols, 3) float64 sums of channels 0-2 (the criterion's: error, visible, in mask) of the
+    ``th x tw`` tiles of ``img`` ((nrows th, ncols tw, 4)), tile order row-major. Summing one axis at a
+    time is ~6x faster than numpy's two-axis reduction."""
+    t = img[..., :3].astype(np.float64).reshape(nrows, th, ncols, tw, 3)
+    return t.sum(axis=1).sum(axis=2).reshape(-1, 3)
 
 
 def _top4(weights):
@@ -994,7 +995,7 @@ class GPUPartRenderer:
             img = t.read(0, FW, FH)
             sums = _tile_sums(img, nrows, th, ncols, tw)[:n_tiles]
             es, ec = self._edge_sums(img, K, nV, tw, th, ncols, shifts)
-            out = sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
+            out = sums.reshape(nV, K, 3).transpose(1, 0, 2)
             return np.concatenate([out, es[..., None], ec[..., None]], axis=2)
         if FW * FH <= DIRECT_READ_PX:
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction
@@ -1003,11 +1004,11 @@ class GPUPartRenderer:
         else:
             sums = self._reduced_tile_sums(t, tw, th, ncols, nrows)
         sums = sums[:n_tiles]
-        return sums[:, :3].reshape(nV, K, 3).transpose(1, 0, 2)
+        return sums.reshape(nV, K, 3).transpose(1, 0, 2)
 
     def _reduced_tile_sums(self, t, tw, th, ncols, nrows):
         """Tile sums of pass target ``t`` through the GPU reduction (blocks of BLOCK x BLOCK summed by a
-        shader, a few hundred bytes read back): (nrows * ncols, 4) float64."""
+        shader, a few hundred bytes read back): (nrows * ncols, 3) float64 (``_tile_sums``)."""
         import gpu
 
         rtw, rth = tw // BLOCK, th // BLOCK
