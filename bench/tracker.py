@@ -238,7 +238,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        smooth=args.smooth, anchor=args.anchor, anchor_keyframes=args.anchor_keyframes,
                        region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain,
                        edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail,
-                       alt_starts=args.alt_starts, cross_view=args.cross_view, skinning=args.skinning)
+                       alt_starts=args.alt_starts, cross_view=args.cross_view, skinning=args.skinning,
+                       prior_velocity=args.prior_velocity)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=rigid,
                       still_textures=stills),
@@ -296,6 +297,10 @@ def main(argv=None):
                          "DEFAULT_CROSS_VIEW; 0 = off)")
     ap.add_argument("--smooth", type=float, default=None,
                     help="temporal prior weight (TrackOptions.smooth; default the tracker's DEFAULT_SMOOTH; 0 = off)")
+    ap.add_argument("--prior-velocity", type=float, default=None,
+                    help="fraction 0..1 of the predicted change at which the temporal prior is centred "
+                         "(TrackOptions.prior_velocity; default the tracker's DEFAULT_PRIOR_VELOCITY; 1 = the "
+                         "prediction, the version before's)")
     ap.add_argument("--anchor", type=float, default=None,
                     help="weight 0..1 of the anchor texture (first frame + keyframes) in the criterion "
                          "(TrackOptions.anchor; default "
@@ -351,6 +356,7 @@ def main(argv=None):
     # options left unset take the tracker's defaults (what the CLI and the operator use)
     for opt, default in (("region", T.DEFAULT_REGION), ("anchor", T.DEFAULT_ANCHOR),
                          ("anchor_keyframes", T.DEFAULT_ANCHOR_KEYFRAMES), ("smooth", T.DEFAULT_SMOOTH),
+                         ("prior_velocity", T.DEFAULT_PRIOR_VELOCITY),
                          ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
                          ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES),
                          ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN), ("scan", T.DEFAULT_SCAN),
@@ -361,7 +367,8 @@ def main(argv=None):
     if isinstance(args.alt_starts, str):
         args.alt_starts = () if args.alt_starts == "none" else tuple(float(w) for w in args.alt_starts.split(","))
     log(f"criterion: anchor texture weight {args.anchor}, background "
-        f"term {args.background}, smooth prior {args.smooth}, twist in forearm {args.twist_in_forearm}, "
+        f"term {args.background}, smooth prior {args.smooth} (centred at {args.prior_velocity} of the "
+        f"predicted change), twist in forearm {args.twist_in_forearm}, "
         f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
         f"(x {args.forearm_edge_gain} in the forearm searches{', by visibility' if args.edge_visibility else ''}), "
         f"start scan {args.scan}, stills {args.stills}, cross-view term {args.cross_view}, "

@@ -250,8 +250,9 @@ class SkinningPlan:
         self.G0 = forward_kinematics(rig, pose, root_offset) if G0 is None else G0
         self.S0 = self.G0 @ self.inv_rest
         self.moving = np.flatnonzero(moving)
-        # per moving bone (parents before children): its parent (-1 = root) and the matrix the parent's
-        # posed transform is multiplied by before the bone's local rotation
+        # per moving bone (parents before children): its parent (-1 = root) and ``base``, the bone's posed
+        # transform being ``G[parent] @ base @ L`` (a root's: ``base @ L``, ``base`` its rest transform,
+        # root offset applied), ``L`` its local rotation
         self.chain = []
         for b in self.moving:
             p = int(rig.bone_parents[b])

@@ -65,6 +65,14 @@ DEFAULT_TWIST_IN_FOREARM = True
 DEFAULT_SMOOTH = 1.0
 """Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: bench/TRACKING.md)."""
 
+DEFAULT_PRIOR_VELOCITY = 1.0
+"""Default of ``TrackOptions.prior_velocity``: the temporal prior centred on the constant-velocity
+prediction. On bench/tracker.py (annealing seeds 0-15) 0.5 removed the left-twist flips of seeds 4, 7
+and 11 (sums 16.3, 14.7, 14.1 against 28.3, 21.3, 27.5) but flipped seed 15's (28.3 against 15.4) and
+let the left elbow lag the fast flexion in others: mean sum 17.5 against 17.3, every bar met in 4 runs
+against 6; on the 160x120 clip of tests/blender/test_track_gpu.py (seeds 0-7) it lost the right elbow in
+5 runs against 4 (bench/TRACKING.md)."""
+
 
 DEFAULT_REGION = 0.0
 """Default weight of the region term (``TrackOptions.region``): off. On bench/tracker.py (8 annealing
@@ -139,6 +147,14 @@ def check_weight(label, value, upper=None):
     if not ok:
         raise MocapError(f"{label} {value!r}: the weight must be " + (f"between 0 (off) and {upper:g}" if upper
                          is not None else "0 (off) or positive"), where=label)
+
+
+def check_prior_velocity(label, value):
+    """Raise a MocapError naming ``label`` unless ``value`` is a fraction in 0..1
+    (``TrackOptions.prior_velocity``)."""
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 <= value <= 1):
+        raise MocapError(f"{label} {value!r}: must be a fraction between 0 (the prior centred on the last "
+                         f"frame's pose) and 1 (on the constant-velocity prediction)", where=label)
 
 
 def check_count(label, value, lower=1):
@@ -237,9 +253,18 @@ class TrackOptions:
         Read by whoever builds the renderer (``blender.track_io.make_renderer``); :func:`track` learns
         textures with the renderer's skinning.
     smooth : float, beyond the thesis: temporal prior, intensity units added per part search for a
-        hypothesis one initial simplex step away from the frame's start (quadratic), so DOFs the images
-        barely show (the shoulder twist against the forearm twist of a straight arm) keep their
-        predicted value instead of wandering. 0 = off; default :data:`DEFAULT_SMOOTH`.
+        hypothesis one initial simplex step away from the prior's centre (quadratic; the centre:
+        ``prior_velocity``), so DOFs the images barely show (the shoulder twist against the forearm
+        twist of a straight arm) keep their expected value instead of wandering. 0 = off; default
+        :data:`DEFAULT_SMOOTH`.
+    prior_velocity : float in 0..1, beyond the thesis (with ``smooth`` and ``predict``): where the temporal
+        prior is centred for the DOFs a part search is the first to search this frame: the last frame's
+        value plus this fraction of the predicted change (1 = the constant-velocity prediction itself, 0
+        = the last frame's pose; the search still starts from the prediction or the best other start).
+        A prior centred on the prediction carries a DOF the images barely show on at the speed of a
+        wrong step (a forearm twist that turned once keeps turning); DOFs an earlier search of the
+        frame already moved (the shoulder twist in the forearm search) stay centred on that result.
+        Default :data:`DEFAULT_PRIOR_VELOCITY`.
     anchor_detail : float in 0..1, beyond the thesis: weight of the anchor's *detail* term: the error
         against the anchor becomes ``(1 - d) |synt_anchor - real| + d G |hp(synt_anchor) - hp(real)|``
         with hp the grey image's high-pass (``gpu_render.highpass``), so the shading of the anchor's
@@ -270,6 +295,7 @@ class TrackOptions:
     polish_evals: int = 0
     background: float = 0.0
     smooth: float = DEFAULT_SMOOTH
+    prior_velocity: float = DEFAULT_PRIOR_VELOCITY
     anchor: float = DEFAULT_ANCHOR
     anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
     region: float = DEFAULT_REGION
@@ -300,6 +326,7 @@ class TrackOptions:
                       ("background", None), ("edges", None), ("forearm_edge_gain", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
+        check_prior_velocity("tracking.prior_velocity", d.get("prior_velocity", DEFAULT_PRIOR_VELOCITY))
         check_choice("tracking.stills", d.get("stills", DEFAULT_STILLS), STILLS_MODES)
         check_choice("tracking.skinning", d.get("skinning", DEFAULT_SKINNING), SKINNING_MODES)
         if not isinstance(d.get("edge_visibility", True), bool):
@@ -473,7 +500,7 @@ def _visible_share(renderer, arm, pose, params):
 
 
 def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_factor, root_offset,
-                 scan_stage=None, smooth=0.0, alts=None, edge_weight=None, set_edges=None):
+                 scan_stage=None, smooth=0.0, alts=None, edge_weight=None, set_edges=None, centre=None):
     """One part search: the static body rendered once (``begin_part``), then the free DOFs searched.
 
     Parameters
@@ -483,14 +510,15 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     step_factor : multiplies the DOFs' initial steps; scan_stage : stage name whose coarse start grid
     is scored first (:func:`_scan_start`), or None; edge_weight : when given, the edge term's weight
     times the part's visible share at ``params`` (:func:`_visible_share`) is sent through the callable
-    ``set_edges`` before the search (``TrackOptions.edge_visibility``; counted as one evaluation).
+    ``set_edges`` before the search (``TrackOptions.edge_visibility``; counted as one evaluation);
+    centre : (5,) where the temporal prior ``smooth`` is centred (:func:`_prior_centre`; default ``params``).
 
     Returns
     -------
     (params (5,) new array, the :class:`_Objective` (its ``best`` row), evaluations, renderer calls)
     """
     renderer.begin_part(bones, pose, mask_parts=masks, root_offset=root_offset)
-    obj = _Objective(renderer, arm, pose, params, free, smooth)
+    obj = _Objective(renderer, arm, pose, params, free, smooth, centre)
     out, n_evals, n_calls = params.copy(), 0, 0
     if edge_weight is not None:
         set_edges(edge_weight * _visible_share(renderer, arm, pose, params))
@@ -519,11 +547,27 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     return out, obj, n_evals, n_calls
 
 
-class _Objective:
-    """Batched criterion of a parameter subset: (K, d) -> (K,), remembering the best EvalResult row."""
+def _prior_centre(arm, last, start, cur, fraction):
+    """Centre of the temporal prior for one part search, (5,) parameters (``TrackOptions.prior_velocity``).
 
-    def __init__(self, renderer, arm, pose, params, idx, smooth=0.0):
+    ``arm``: the :class:`ArmDofs` (its limits); ``last``: the last frame's result; ``start``: this
+    frame's start (the constant-velocity prediction); ``cur``: the arm's parameters so far this frame
+    (``start`` but for the DOFs earlier searches of the frame moved, which keep their found value);
+    ``fraction``: of the predicted change.
+    """
+    if fraction == 1.0:   # the prediction itself (the tracker before prior_velocity, bit for bit)
+        return cur
+    return np.where(cur == start, arm.clip(last + fraction * (start - last)), cur)
+
+
+class _Objective:
+    """Batched criterion of a parameter subset: (K, d) -> (K,), remembering the best EvalResult row.
+    ``params`` (5,) fills the DOFs not searched; the temporal prior ``smooth`` is centred on ``centre``
+    (5,), default ``params``."""
+
+    def __init__(self, renderer, arm, pose, params, idx, smooth=0.0, centre=None):
         self.r, self.arm, self.pose, self.params, self.idx = renderer, arm, pose, params, list(idx)
+        self.centre = params if centre is None else centre
         self.smooth = float(smooth)
         self.best = (np.inf, None, None)
 
@@ -537,8 +581,8 @@ class _Objective:
         res = self.r.evaluate(self.arm.apply(self.pose, P))
         E = res.E
         if self.smooth > 0 and self.idx:
-            # temporal prior: quadratic in the distance from the frame's start, one initial step = smooth
-            d = (P[:, self.idx] - self.params[self.idx]) / self.arm.step[self.idx]
+            # temporal prior: quadratic in the distance from its centre, one initial step = smooth
+            d = (P[:, self.idx] - self.centre[self.idx]) / self.arm.step[self.idx]
             E = E + self.smooth * np.einsum("ki,ki->k", d, d)
         i = int(np.argmin(E))
         if E[i] < self.best[0]:
@@ -672,9 +716,10 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                 ew = edge_weights[stage] if by_visibility and edge_weights[stage] > 0 else None
                 if ew is None:
                     set_edges(edge_weights[stage])
+                centre = _prior_centre(a, params[s], start[s], cur[s], opt.prior_velocity)
                 cur[s], obj, ne, nc = _search_part(renderer, a, pose, cur[s], free, bones, masks, so,
                                                    opt.step_scale, root_offset, stage if opt.scan else None,
-                                                   opt.smooth, alts, ew, set_edges)
+                                                   opt.smooth, alts, ew, set_edges, centre)
                 n_evals += ne
                 n_calls += nc
                 pose = a.apply(pose, cur[s])[0]

@@ -69,6 +69,11 @@ class MOCAP_OT_track(bpy.types.Operator):
     max_evals: bpy.props.IntProperty(name="Evaluations per part", default=60, min=10, max=5000,
                                      description="Criterion evaluations per body part and frame")
     predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)
+    prior_velocity: bpy.props.FloatProperty(name="Prior velocity", default=1.0,  # tracker.DEFAULT_PRIOR_VELOCITY
+                                            min=0.0, max=1.0,
+                                            description="Where the temporal prior is centred: the last frame's "
+                                                        "pose plus this fraction of the predicted change (1 = "
+                                                        "the constant-velocity prediction, 0 = the last pose)")
     anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.6, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR
                                     description="Weight of the anchor texture (the first frame's, plus "
                                                 "keyframes) in the image criterion, "
@@ -155,7 +160,7 @@ class MOCAP_OT_track(bpy.types.Operator):
                            region=self.region, stills=self.stills, anchor_detail=self.anchor_detail,
                            edges=self.edges, forearm_edge_gain=self.forearm_edge_gain,
                            edge_visibility=self.edge_visibility, cross_view=self.cross_view,
-                           skinning=self.skinning)
+                           skinning=self.skinning, prior_velocity=self.prior_velocity)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

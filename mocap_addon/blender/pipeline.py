@@ -118,7 +118,7 @@ def cmd_track(args, progress):
         if b < a:
             raise MocapError(f"--frames {args.frames!r}: END {b} is before START {a} (zero frames to track)")
         frames = (a, b)
-    from ..tracker import check_count, check_weight
+    from ..tracker import check_count, check_prior_velocity, check_weight
 
     over = {}
     for k, upper in (("background", None), ("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0),
@@ -127,6 +127,9 @@ def cmd_track(args, progress):
         if v is not None:
             check_weight(f"--{k.replace('_', '-')}", v, upper)
             over[k] = v
+    if getattr(args, "prior_velocity", None) is not None:
+        check_prior_velocity("--prior-velocity", args.prior_velocity)
+        over["prior_velocity"] = args.prior_velocity
     if getattr(args, "anchor_keyframes", None) is not None:
         check_count("--anchor-keyframes", args.anchor_keyframes)
         over["anchor_keyframes"] = args.anchor_keyframes

@@ -84,6 +84,9 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     from mocap_addon.tracker import DEFAULT_SKINNING, SKINNING_MODES
     assert props["skinning"].default == DEFAULT_SKINNING
     assert sorted(i.identifier for i in props["skinning"].enum_items) == sorted(SKINNING_MODES)
+    from mocap_addon.tracker import DEFAULT_PRIOR_VELOCITY
+    assert props["prior_velocity"].default == pytest.approx(DEFAULT_PRIOR_VELOCITY)
+    assert (props["prior_velocity"].hard_min, props["prior_velocity"].hard_max) == (0.0, 1.0)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
     b = rig.bone_names[ArmDofs(rig, "l").fore[0]]

@@ -175,6 +175,42 @@ def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig
             TrackOptions.from_dict(bad)
 
 
+def test_prior_centre_sits_at_a_fraction_of_the_predicted_change(sample_rig):
+    """``TrackOptions.prior_velocity``: the temporal prior is centred on the last frame's value plus that
+    fraction of the predicted change, for the DOFs no earlier search of the frame moved; those keep
+    their found value. With a flat criterion the objective is lowest at the centre, not the start."""
+    from mocap_addon.criterion import EvalResult
+    from mocap_addon.tracker import _Objective, _prior_centre
+
+    arm = ArmDofs(sample_rig, "l")
+    last = np.radians([10.0, 5.0, -20.0, 60.0, 15.0])
+    start = np.radians([14.0, 5.0, -26.0, 80.0, 55.0])          # the constant-velocity prediction
+    cur = start.copy()
+    cur[:3] = np.radians([12.0, 6.0, -30.0])                     # found by this frame's upper-arm search
+    half = _prior_centre(arm, last, start, cur, 0.5)
+    assert np.allclose(half[:3], cur[:3]) and np.allclose(half[3:], np.radians([70.0, 35.0]))
+    assert np.array_equal(_prior_centre(arm, last, start, cur, 1.0), cur)   # the prediction itself
+    assert np.allclose(_prior_centre(arm, last, start, start, 0.0), last)   # the last pose
+
+    class Flat:
+        def evaluate(self, poses):
+            K = len(poses)
+            one = np.ones((K, 1), np.int64)
+            return EvalResult(E=np.full(K, 3.0), error=np.full(K, 3.0), visible=one, unoccluded=one,
+                              error_sum=3.0 * one, occlusion_ratio=np.ones(K), low_confidence=np.zeros(K, bool))
+
+    idx = [2, 3, 4]
+    obj = _Objective(Flat(), arm, identity_pose(sample_rig), cur, idx, smooth=1.0, centre=half)
+    E = obj(np.array([half[idx], cur[idx]]))
+    assert E[0] == pytest.approx(3.0) and E[1] > 3.0
+    assert TrackOptions().prior_velocity == 1.0   # the prediction: the tracker before the option
+    assert TrackOptions.from_dict({"prior_velocity": 1}).prior_velocity == 1
+    for bad in ({"prior_velocity": 1.5}, {"prior_velocity": -0.1}, {"prior_velocity": "half"},
+                {"prior_velocity": True}):
+        with pytest.raises(MocapError, match="tracking.prior_velocity"):
+            TrackOptions.from_dict(bad)
+
+
 def test_anchor_keyframes_are_gated_on_a_steady_fit():
     from mocap_addon.tracker import ANCHOR_GATE, _steady
 
