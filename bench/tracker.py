@@ -298,7 +298,7 @@ def main(argv=None):
     ap.add_argument("--smooth", type=float, default=None,
                     help="temporal prior weight (TrackOptions.smooth; default the tracker's DEFAULT_SMOOTH; 0 = off)")
     ap.add_argument("--prior-velocity", type=float, default=None,
-                    help="fraction 0..1 of the predicted change at which the temporal prior is centred "
+                    help="fraction 0..1 of the predicted change at which the twists' temporal prior is centred "
                          "(TrackOptions.prior_velocity; default the tracker's DEFAULT_PRIOR_VELOCITY; 1 = the "
                          "prediction, the version before's)")
     ap.add_argument("--anchor", type=float, default=None,

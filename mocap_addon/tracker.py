@@ -66,12 +66,13 @@ DEFAULT_SMOOTH = 1.0
 """Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: bench/TRACKING.md)."""
 
 DEFAULT_PRIOR_VELOCITY = 1.0
-"""Default of ``TrackOptions.prior_velocity``: the temporal prior centred on the constant-velocity
-prediction. On bench/tracker.py (annealing seeds 0-15) 0.5 removed the left-twist flips of seeds 4, 7
-and 11 (sums 16.3, 14.7, 14.1 against 28.3, 21.3, 27.5) but flipped seed 15's (28.3 against 15.4) and
-let the left elbow lag the fast flexion in others: mean sum 17.5 against 17.3, every bar met in 4 runs
-against 6; on the 160x120 clip of tests/blender/test_track_gpu.py (seeds 0-7) it lost the right elbow in
-5 runs against 4 (bench/TRACKING.md)."""
+"""Default of ``TrackOptions.prior_velocity``: the twists' temporal prior centred on the constant-velocity
+prediction, as before the option. On bench/tracker.py (annealing seeds 0-15) 0.5 removed the left-twist
+flips (seeds 4, 7, 11: sums 15.0, 14.8, 13.6 against 28.3, 21.3, 27.5; mean sum 15.7 against 17.3,
+every bar met in 8 runs against 6, but lower in only 7 of the 16), while on ``make demo``'s take, whose
+forearms really twist fast, re-tracks with seeds 0-3 summed 103.9, 78.0, 67.8, 58.5 against 46.2,
+80.2, 122.3, 75.6, and the 160x120 clip of tests/blender/test_track_gpu.py (seeds 0-7) lost the right
+elbow in 5 runs against 4: opt-in (bench/TRACKING.md)."""
 
 
 DEFAULT_REGION = 0.0
@@ -258,13 +259,15 @@ class TrackOptions:
         twist of a straight arm) keep their expected value instead of wandering. 0 = off; default
         :data:`DEFAULT_SMOOTH`.
     prior_velocity : float in 0..1, beyond the thesis (with ``smooth`` and ``predict``): where the temporal
-        prior is centred for the DOFs a part search is the first to search this frame: the last frame's
-        value plus this fraction of the predicted change (1 = the constant-velocity prediction itself, 0
-        = the last frame's pose; the search still starts from the prediction or the best other start).
-        A prior centred on the prediction carries a DOF the images barely show on at the speed of a
-        wrong step (a forearm twist that turned once keeps turning); DOFs an earlier search of the
-        frame already moved (the shoulder twist in the forearm search) stay centred on that result.
-        Default :data:`DEFAULT_PRIOR_VELOCITY`.
+        prior of the twists (:data:`PRIOR_VELOCITY_DOFS`: shoulder twist, forearm twist) is centred when a
+        part search is the first to search them this frame: the last frame's value plus this fraction
+        of the predicted change (1 = the constant-velocity prediction itself, 0 = the last frame's pose;
+        the search still starts from the prediction or the best other start). A prior centred on the
+        prediction carries a twist the images barely show on at the speed of one wrong step (a forearm
+        twist that turned once keeps turning); the elbow and the shoulder's swing, which the outline
+        shows, keep their prior on the prediction so as to follow fast motion, and a twist an earlier
+        search of the frame already moved (the shoulder twist in the forearm search) stays centred on
+        that result. Default :data:`DEFAULT_PRIOR_VELOCITY`.
     anchor_detail : float in 0..1, beyond the thesis: weight of the anchor's *detail* term: the error
         against the anchor becomes ``(1 - d) |synt_anchor - real| + d G |hp(synt_anchor) - hp(real)|``
         with hp the grey image's high-pass (``gpu_render.highpass``), so the shading of the anchor's
@@ -547,17 +550,24 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     return out, obj, n_evals, n_calls
 
 
+PRIOR_VELOCITY_DOFS = (2, 4)
+"""The DOFs whose temporal prior ``TrackOptions.prior_velocity`` moves: the shoulder twist and the
+forearm twist (:data:`mocap_addon.joints.DOF_NAMES`), the rotations the images show least."""
+
+
 def _prior_centre(arm, last, start, cur, fraction):
     """Centre of the temporal prior for one part search, (5,) parameters (``TrackOptions.prior_velocity``).
 
     ``arm``: the :class:`ArmDofs` (its limits); ``last``: the last frame's result; ``start``: this
     frame's start (the constant-velocity prediction); ``cur``: the arm's parameters so far this frame
     (``start`` but for the DOFs earlier searches of the frame moved, which keep their found value);
-    ``fraction``: of the predicted change.
+    ``fraction``: of the predicted change, for the :data:`PRIOR_VELOCITY_DOFS` not yet searched this
+    frame; every other DOF keeps ``cur``.
     """
     if fraction == 1.0:   # the prediction itself (the tracker before prior_velocity, bit for bit)
         return cur
-    return np.where(cur == start, arm.clip(last + fraction * (start - last)), cur)
+    move = (cur == start) & np.isin(np.arange(len(cur)), PRIOR_VELOCITY_DOFS)
+    return np.where(move, arm.clip(last + fraction * (start - last)), cur)
 
 
 class _Objective:

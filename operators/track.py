@@ -71,9 +71,10 @@ class MOCAP_OT_track(bpy.types.Operator):
     predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)
     prior_velocity: bpy.props.FloatProperty(name="Prior velocity", default=1.0,  # tracker.DEFAULT_PRIOR_VELOCITY
                                             min=0.0, max=1.0,
-                                            description="Where the temporal prior is centred: the last frame's "
-                                                        "pose plus this fraction of the predicted change (1 = "
-                                                        "the constant-velocity prediction, 0 = the last pose)")
+                                            description="Where the shoulder and forearm twists' temporal prior "
+                                                        "is centred: the last frame's pose plus this fraction "
+                                                        "of the predicted change (1 = the constant-velocity "
+                                                        "prediction, 0 = the last pose)")
     anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.6, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR
                                     description="Weight of the anchor texture (the first frame's, plus "
                                                 "keyframes) in the image criterion, "

@@ -139,9 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "blend by the rig's weights, as Blender deforms it, or 'rigid' by each vertex's dominant "
                         "bone, the thesis's (default: the tracker's, see README)")
     t.add_argument("--prior-velocity", type=float, default=None, metavar="F",
-                   help="where the temporal prior is centred: the last frame's pose plus this fraction 0..1 of "
-                        "the constant-velocity prediction's change (default: the tracker's, see README; 1 = the "
-                        "prediction itself)")
+                   help="where the shoulder and forearm twists' temporal prior is centred: the last frame's pose "
+                        "plus this fraction 0..1 of the constant-velocity prediction's change (default: the "
+                        "tracker's, see README; 1 = the prediction itself)")
     t.add_argument("--anchor-keyframes", type=int, default=None, metavar="N",
                    help="texture sets the anchor may hold: later frames showing arm surface it never saw are "
                         "added (default: the tracker's, see README; 1 = the first frame's texture only)")

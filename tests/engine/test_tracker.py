@@ -176,9 +176,10 @@ def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig
 
 
 def test_prior_centre_sits_at_a_fraction_of_the_predicted_change(sample_rig):
-    """``TrackOptions.prior_velocity``: the temporal prior is centred on the last frame's value plus that
-    fraction of the predicted change, for the DOFs no earlier search of the frame moved; those keep
-    their found value. With a flat criterion the objective is lowest at the centre, not the start."""
+    """``TrackOptions.prior_velocity``: the twists' temporal prior is centred on the last frame's value
+    plus that fraction of the predicted change, when no earlier search of the frame moved them (those
+    keep their found value); the elbow and the swing keep the prediction. With a flat criterion the
+    objective is lowest at the centre, not the start."""
     from mocap_addon.criterion import EvalResult
     from mocap_addon.tracker import _Objective, _prior_centre
 
@@ -188,9 +189,12 @@ def test_prior_centre_sits_at_a_fraction_of_the_predicted_change(sample_rig):
     cur = start.copy()
     cur[:3] = np.radians([12.0, 6.0, -30.0])                     # found by this frame's upper-arm search
     half = _prior_centre(arm, last, start, cur, 0.5)
-    assert np.allclose(half[:3], cur[:3]) and np.allclose(half[3:], np.radians([70.0, 35.0]))
+    assert np.allclose(half[:3], cur[:3])                        # searched this frame: the found value
+    assert half[3] == start[3]                                   # the elbow: the prediction
+    assert np.isclose(half[4], np.radians(35.0))                 # the forearm twist: halfway
     assert np.array_equal(_prior_centre(arm, last, start, cur, 1.0), cur)   # the prediction itself
-    assert np.allclose(_prior_centre(arm, last, start, start, 0.0), last)   # the last pose
+    zero = _prior_centre(arm, last, start, start, 0.0)           # an upper-arm search: nothing moved yet
+    assert np.allclose(zero[[2, 4]], last[[2, 4]]) and np.array_equal(zero[[0, 1, 3]], start[[0, 1, 3]])
 
     class Flat:
         def evaluate(self, poses):
