@@ -143,29 +143,33 @@ def test_scan_start_jumps_only_to_a_clearly_better_grid_point():
     assert _scan_start(obj, x0[:1], (0,), "upper_arm", lo[:1], hi[:1])[1] == 0
 
 
+class _Flat:
+    """A renderer whose criterion is 3.0 whatever the pose (a DOF the images do not show)."""
+
+    def evaluate(self, poses):
+        from mocap_addon.criterion import EvalResult
+
+        K = len(poses)
+        one = np.ones((K, 1), np.int64)
+        return EvalResult(E=np.full(K, 3.0), error=np.full(K, 3.0), visible=one, unoccluded=one,
+                          error_sum=3.0 * one, occlusion_ratio=np.ones(K), low_confidence=np.zeros(K, bool))
+
+
 def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig):
     """``TrackOptions.smooth``: the objective is the renderer's criterion plus
     ``smooth * sum(((x - x_start) / step)^2)`` over the searched DOFs, so a flat criterion (a twist the
     images do not show) keeps the frame's start instead of wandering."""
-    from mocap_addon.criterion import EvalResult
     from mocap_addon.tracker import _Objective
-
-    class Flat:
-        def evaluate(self, poses):
-            K = len(poses)
-            one = np.ones((K, 1), np.int64)
-            return EvalResult(E=np.full(K, 3.0), error=np.full(K, 3.0), visible=one, unoccluded=one,
-                              error_sum=3.0 * one, occlusion_ratio=np.ones(K), low_confidence=np.zeros(K, bool))
 
     arm = ArmDofs(sample_rig, "l")
     start = np.radians([10.0, 5.0, -20.0, 60.0, 15.0])
     idx = [3, 4]
     X = start[idx] + np.radians([[0.0, 0.0], [12.0, 0.0], [0.0, -50.0]])
-    obj = _Objective(Flat(), arm, identity_pose(sample_rig), start, idx, smooth=2.0)
+    obj = _Objective(_Flat(), arm, identity_pose(sample_rig), start, idx, smooth=2.0)
     steps = arm.step[idx]
     expect = 3.0 + 2.0 * (((X - start[idx]) / steps) ** 2).sum(axis=1)
     assert np.allclose(obj(X), expect)
-    assert np.allclose(_Objective(Flat(), arm, identity_pose(sample_rig), start, idx)(X), 3.0)
+    assert np.allclose(_Objective(_Flat(), arm, identity_pose(sample_rig), start, idx)(X), 3.0)
     assert TrackOptions.from_dict({"smooth": 1.5, "anchor": 0.3}).smooth == 1.5
     assert TrackOptions.from_dict({"anchor_keyframes": 4}).anchor_keyframes == 4
     assert TrackOptions.from_dict({"region": 0.25}).region == 0.25
@@ -180,7 +184,6 @@ def test_prior_centre_sits_at_a_fraction_of_the_predicted_change(sample_rig):
     plus that fraction of the predicted change, when no earlier search of the frame moved them (those
     keep their found value); the elbow and the swing keep the prediction. With a flat criterion the
     objective is lowest at the centre, not the start."""
-    from mocap_addon.criterion import EvalResult
     from mocap_addon.tracker import _Objective, _prior_centre
 
     arm = ArmDofs(sample_rig, "l")
@@ -196,15 +199,8 @@ def test_prior_centre_sits_at_a_fraction_of_the_predicted_change(sample_rig):
     zero = _prior_centre(arm, last, start, start, 0.0)           # an upper-arm search: nothing moved yet
     assert np.allclose(zero[[2, 4]], last[[2, 4]]) and np.array_equal(zero[[0, 1, 3]], start[[0, 1, 3]])
 
-    class Flat:
-        def evaluate(self, poses):
-            K = len(poses)
-            one = np.ones((K, 1), np.int64)
-            return EvalResult(E=np.full(K, 3.0), error=np.full(K, 3.0), visible=one, unoccluded=one,
-                              error_sum=3.0 * one, occlusion_ratio=np.ones(K), low_confidence=np.zeros(K, bool))
-
     idx = [2, 3, 4]
-    obj = _Objective(Flat(), arm, identity_pose(sample_rig), cur, idx, smooth=1.0, centre=half)
+    obj = _Objective(_Flat(), arm, identity_pose(sample_rig), cur, idx, smooth=1.0, centre=half)
     E = obj(np.array([half[idx], cur[idx]]))
     assert E[0] == pytest.approx(3.0) and E[1] > 3.0
     assert TrackOptions().prior_velocity == 1.0   # the prediction: the tracker before the option
