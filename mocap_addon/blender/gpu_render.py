@@ -336,6 +336,7 @@ class GPUPartRenderer:
         self.cross_weight = 0.0
         self.edge_weight = 0.0
         self._frame_grad = None   # the edge term's gradients (_grads), made when it needs them
+        self._img_size = np.array([c.size for c in self.cameras], np.int64)   # (nV, 2) W, H
         self._atlas_row0 = [[], []]   # first atlas row per camera: textures, anchor
         self._vbo, self._corner, self._vdata = zip(*[self._view_vbo(v) for v in range(len(self.cameras))])
         self._atlas = float_texture(np.full((2, 2, 4), 0.5, np.float32))
@@ -574,7 +575,7 @@ class GPUPartRenderer:
         nn = np.hypot(nx, ny) + 1e-6
         v_of, k_of = tile // K, tile % K
         P = self._part
-        roi, size = P["roi_px"], P["img_size"]   # (nV, 4) x0, y0, x1, y1; (nV, 2) W, H
+        roi, size = P["roi_px"], self._img_size   # (nV, 4) x0, y0, x1, y1; (nV, 2) W, H
         px = (xs - shifts[k_of, v_of, 0]).astype(np.int64)        # ROI-GL coordinates
         py = (ys - shifts[k_of, v_of, 1]).astype(np.int64)
         col = np.clip(roi[v_of, 0] + px, 0, size[v_of, 0] - 1)
@@ -880,8 +881,7 @@ class GPUPartRenderer:
                           n_static_faces=len(stat_faces),
                           # (nV, 3, 4) K [R | t] (ideal pinhole, as rendered) and (nV, 4) int ROIs (x0, y0, x1, y1)
                           proj=np.stack([c.K @ np.c_[c.R, c.t] for c in self.cameras]),
-                          roi_px=np.array([v["roi"] for v in views], np.int64),
-                          img_size=np.array([c.size for c in self.cameras], np.int64))
+                          roi_px=np.array([v["roi"] for v in views], np.int64))
         gpu.state.depth_test_set("NONE")
 
     def _sphere_roi(self, cam, centre, radius):
