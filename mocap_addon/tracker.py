@@ -2,7 +2,8 @@
 
 For every frame the textured puppet is re-posed and rendered by a :class:`~mocap_addon.criterion.
 PartRenderer` and the pose that minimises the criterion (7.6) is searched with
-:func:`mocap_addon.anneal.minimize`, hierarchically (7.3): first the upper arms (3 DOF each), then
+:func:`mocap_addon.anneal.minimize` (Nelder-Mead by default, the thesis's simplex annealing as
+``search.method = "sa"``, :data:`TRACK_SEARCH_DEFAULTS`), hierarchically (7.3): first the upper arms (3 DOF each), then
 the forearms (elbow flexion + forearm twist), and among siblings (left / right, same level) the
 least occluded part first (7.6, occlusion ratio 7.8).  Each frame starts from the previous frame's
 pose, optionally advanced by a constant-velocity prediction (beyond the thesis, each part search first
@@ -37,9 +38,17 @@ from .skeleton import skin
 from .texture import AnchorBank, match_colours
 
 
-TRACK_SEARCH_DEFAULTS = {"method": "sa", "max_evals": 60, "t_scale": 0.15, "n_temps": 2, "iters_per_temp": 8}
-"""Per-part search defaults for frame-to-frame tracking: a short, cool annealing schedule (the
-start is already close), most of the budget left to the T = 0 polish (bench/tracker.py)."""
+TRACK_SEARCH_DEFAULTS = {"method": "nm", "max_evals": 60, "t_scale": 0.15, "n_temps": 2, "iters_per_temp": 8}
+"""Per-part search defaults for frame-to-frame tracking: Nelder-Mead (annealing at zero temperature),
+60 evaluations per part; with ``method="sa"`` (the thesis's simplex annealing, appendix A) a short,
+cool schedule (the start is already close), most of the budget left to the T = 0 polish.
+Nelder-Mead is the default because it tracked better than annealing on each of the three footages
+measured (bench/TRACKING.md): on bench/tracker.py over the pre-positioning draws 2-9 the mean sum of the six
+mean errors was 15.2 against 17.7 (annealing seed 0; every bar met with 4 draws against 3, no arm
+lost against two 16-frame losses), with the default draw 1 it met every bar where annealing did not
+(0.92 against 1.04 s/frame), ``make demo``'s take re-tracked summed 44.6 against 46.2-143.7 over
+annealing seeds 0-7, and the 160x120 clip of tests/blender/test_track_gpu.py kept its right elbow
+(1.87 deg mean) where annealing lost it in 4 of 8 seeds."""
 
 
 DEFAULT_ANCHOR = 0.6

@@ -11,8 +11,9 @@ import bpy
 
 from ..mocap_addon.errors import MocapError
 
-_METHODS = (('sa', "Simplex annealing", "Nelder-Mead simplex with thermal fluctuations (thesis appendix A)"),
-            ('nm', "Nelder-Mead", "Plain downhill simplex (annealing at zero temperature)"),
+_METHODS = (('nm', "Nelder-Mead", "Downhill simplex (annealing at zero temperature); the default: it tracked better "
+                                   "than annealing on the footage measured (bench/TRACKING.md)"),
+            ('sa', "Simplex annealing", "Nelder-Mead simplex with thermal fluctuations (thesis appendix A)"),
             ('cmaes', "CMA-ES", "Population method; evaluates a whole generation in one render pass"))
 
 
@@ -61,11 +62,11 @@ class MOCAP_OT_track(bpy.types.Operator):
     bl_idname = "mocap.track"
     bl_label = "Track Arms"
     bl_description = ("Track the arms over the frame range by matching the textured subject model to the "
-                      "video frames (simplex simulated annealing), and keyframe the subject rig. "
+                      "video frames (a simplex search per body part), and keyframe the subject rig. "
                       "Assumes the torso does not move. ESC cancels and keeps the frames done")
     bl_options = {'REGISTER', 'UNDO'}
 
-    method: bpy.props.EnumProperty(name="Search", items=_METHODS, default='sa')
+    method: bpy.props.EnumProperty(name="Search", items=_METHODS, default='nm')   # TRACK_SEARCH_DEFAULTS
     max_evals: bpy.props.IntProperty(name="Evaluations per part", default=60, min=10, max=5000,
                                      description="Criterion evaluations per body part and frame")
     predict: bpy.props.BoolProperty(name="Constant-velocity prediction", default=True)

@@ -99,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--take", required=True, help="take.json")
     t.add_argument("--apply-to-generic", action="store_true", help="also key the user's generic rig")
     t.add_argument("--method", choices=("anneal", "nelder-mead", "cmaes"), default=None,
-                   help="search method (default: the tracker's default)")
+                   help="search method per body part (default nelder-mead, tracker.TRACK_SEARCH_DEFAULTS; anneal = the "
+                        "thesis's simplex annealing)")
     t.add_argument("--frames", help="frame range START:END overriding the take")
     t.add_argument("--background", type=float, default=None, metavar="W",
                    help="experimental: weight of a background term (intensity units per part pixel that looks "

@@ -86,6 +86,8 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     assert sorted(i.identifier for i in props["skinning"].enum_items) == sorted(SKINNING_MODES)
     from mocap_addon.tracker import DEFAULT_PRIOR_VELOCITY
     assert props["prior_velocity"].default == pytest.approx(DEFAULT_PRIOR_VELOCITY)
+    from mocap_addon.tracker import TRACK_SEARCH_DEFAULTS
+    assert props["method"].default == TRACK_SEARCH_DEFAULTS["method"]
     assert (props["prior_velocity"].hard_min, props["prior_velocity"].hard_max) == (0.0, 1.0)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves
