@@ -239,7 +239,7 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                        region=args.region, edges=args.edges, forearm_edge_gain=args.forearm_edge_gain,
                        edge_visibility=args.edge_visibility, stills=args.stills, anchor_detail=args.anchor_detail,
                        alt_starts=args.alt_starts, cross_view=args.cross_view, skinning=args.skinning,
-                       prior_velocity=args.prior_velocity)
+                       prior_velocity=args.prior_velocity, rescue=args.rescue)
     t0 = time.perf_counter()
     res = drive(track(renderer, rig, images(), pose0, opt, n_frames=len(frames), textures=learner, rigid=rigid,
                       still_textures=stills),
@@ -252,7 +252,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
     return {"poses": poses, "evals_per_frame": float(n_ev.mean()), "s_per_frame": float(sec.mean()),
             "evals_per_s": float(n_ev.sum() / sec.sum()), "wall_s": wall, "warnings": res.warnings,
             "low_conf_frames": int(sum(any(f.low_confidence.values()) for f in fr)),
-            "anchor_frames": [int(f) for f in res.anchor_frames]}
+            "anchor_frames": [int(f) for f in res.anchor_frames],
+            "rescued_frames": {s: [int(f.frame) for f in fr if s in f.rescued] for s in "lr"}}
 
 
 def main(argv=None):
@@ -301,6 +302,10 @@ def main(argv=None):
                     help="fraction 0..1 of the predicted change at which the twists' temporal prior is centred "
                          "(TrackOptions.prior_velocity; default the tracker's DEFAULT_PRIOR_VELOCITY; 1 = the "
                          "prediction, the version before's)")
+    ap.add_argument("--rescue", type=float, default=None,
+                    help="rise of the whole-arm criterion over its recent median (intensity units) that triggers "
+                         "the joint rescue search (TrackOptions.rescue; default the tracker's DEFAULT_RESCUE; 0 = off, "
+                         "the version before's)")
     ap.add_argument("--anchor", type=float, default=None,
                     help="weight 0..1 of the anchor texture (first frame + keyframes) in the criterion "
                          "(TrackOptions.anchor; default "
@@ -356,7 +361,7 @@ def main(argv=None):
     # options left unset take the tracker's defaults (what the CLI and the operator use)
     for opt, default in (("region", T.DEFAULT_REGION), ("anchor", T.DEFAULT_ANCHOR),
                          ("anchor_keyframes", T.DEFAULT_ANCHOR_KEYFRAMES), ("smooth", T.DEFAULT_SMOOTH),
-                         ("prior_velocity", T.DEFAULT_PRIOR_VELOCITY),
+                         ("prior_velocity", T.DEFAULT_PRIOR_VELOCITY), ("rescue", T.DEFAULT_RESCUE),
                          ("twist_in_forearm", T.DEFAULT_TWIST_IN_FOREARM), ("anchor_detail", T.DEFAULT_ANCHOR_DETAIL),
                          ("stills", T.DEFAULT_STILLS), ("alt_starts", T.DEFAULT_ALT_STARTS), ("edges", T.DEFAULT_EDGES),
                          ("forearm_edge_gain", T.DEFAULT_FOREARM_EDGE_GAIN), ("scan", T.DEFAULT_SCAN),
@@ -372,7 +377,8 @@ def main(argv=None):
         f"anchor keyframes {args.anchor_keyframes}, region term {args.region}, edge term {args.edges} "
         f"(x {args.forearm_edge_gain} in the forearm searches{', by visibility' if args.edge_visibility else ''}), "
         f"start scan {args.scan}, stills {args.stills}, cross-view term {args.cross_view}, "
-        f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {args.skinning}")
+        f"anchor detail {args.anchor_detail}, other starts {args.alt_starts}, skinning {args.skinning}, "
+        f"rescue {args.rescue}")
     fx = footage(n_frames=args.sequence_frames, size=(w, h), samples=args.samples, log=log, need=args.frames,
                  views=tuple(args.views.split(",")))
     rig = fx["rig"]
@@ -425,7 +431,8 @@ def main(argv=None):
                     f"{r['s_per_frame']:5.2f} s/frame | " + " | ".join(
                         f"{s}: elbow {sc[s]['elbow']:.2f} swing {sc[s]['swing']:.2f} twist {sc[s]['twist']:.2f} "
                         f"(max {sc[s]['elbow_max']:.1f}/{sc[s]['swing_max']:.1f}/{sc[s]['twist_max']:.1f}, "
-                        f"off-run {sc[s]['longest_off_run']})" for s in sc) + f" | bars {'MET' if ok else 'not met'}")
+                        f"off-run {sc[s]['longest_off_run']})" for s in sc) + f" | bars {'MET' if ok else 'not met'}"
+                    + f" | rescued frames l {len(r['rescued_frames']['l'])} r {len(r['rescued_frames']['r'])}")
             if len(runs) > 1:  # the tracker is chaotic: one seed's figures can mislead
                 log(f"  {m:6s} mean over seeds {args.seeds}: " + " | ".join(
                     f"{s}: " + " ".join(f"{k} {np.mean([q['score'][s][k] for q in runs]):.2f}"

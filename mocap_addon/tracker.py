@@ -74,6 +74,16 @@ DEFAULT_TWIST_IN_FOREARM = True
 DEFAULT_SMOOTH = 1.0
 """Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: bench/TRACKING.md)."""
 
+DEFAULT_RESCUE = 5.0
+DEFAULT_RESCUE_EVALS = 40
+RESCUE_FRAMES = 10
+"""Defaults of ``TrackOptions.rescue`` and ``rescue_evals``, and the history the rescue compares with:
+after an arm's hierarchical searches, its whole-arm criterion (upper arm + forearm + hand scored, one
+evaluation) is compared with its median over its last RESCUE_FRAMES frames; more than ``rescue``
+intensity units above it, a joint Nelder-Mead search of the arm's DOFs (``rescue_evals`` evaluations) refines it
+(bench/TRACKING.md: on bench/tracker.py the straight arm's fast swing at the end of the sequence,
+which the upper-arm search alone could not follow, no longer strays)."""
+
 DEFAULT_PRIOR_VELOCITY = 1.0
 """Default of ``TrackOptions.prior_velocity``: the twists' temporal prior centred on the constant-velocity
 prediction, as before the option. On bench/tracker.py (annealing seeds 0-15) 0.5 removed the left-twist
@@ -277,6 +287,18 @@ class TrackOptions:
         shows, keep their prior on the prediction so as to follow fast motion, and a twist an earlier
         search of the frame already moved (the shoulder twist in the forearm search) stays centred on
         that result. Default :data:`DEFAULT_PRIOR_VELOCITY`.
+    rescue : float >= 0, beyond the thesis: after an arm's hierarchical part searches (each scores its
+        own part), the arm's whole-arm criterion (upper arm, forearm and hand scored together, one
+        evaluation, intensity units as E) is compared with its median over the last
+        :data:`RESCUE_FRAMES` frames; when it is more than ``rescue`` above that median (the fit went
+        bad: a fast start, a part lost), a joint Nelder-Mead search of all the arm's free DOFs
+        scoring the whole arm (``rescue_evals`` evaluations, the initial steps, the temporal prior
+        centred on the hierarchical result) refines the pose. A fast start of the straight upper arm
+        is what the upper arm alone shows too weakly to overcome the temporal prior, and the forearm
+        search cannot move the shoulder's swing; scored together the forearm and hand pull it along.
+        0 = off (the thesis's hierarchy only); default :data:`DEFAULT_RESCUE`. The frames and arms
+        rescued are in :attr:`FrameResult.rescued`, the values compared in ``arm_criterion``.
+    rescue_evals : int >= 1, the rescue search's budget per arm (default :data:`DEFAULT_RESCUE_EVALS`).
     anchor_detail : float in 0..1, beyond the thesis: weight of the anchor's *detail* term: the error
         against the anchor becomes ``(1 - d) |synt_anchor - real| + d G |hp(synt_anchor) - hp(real)|``
         with hp the grey image's high-pass (``gpu_render.highpass``), so the shading of the anchor's
@@ -308,6 +330,8 @@ class TrackOptions:
     background: float = 0.0
     smooth: float = DEFAULT_SMOOTH
     prior_velocity: float = DEFAULT_PRIOR_VELOCITY
+    rescue: float = DEFAULT_RESCUE
+    rescue_evals: int = DEFAULT_RESCUE_EVALS
     anchor: float = DEFAULT_ANCHOR
     anchor_keyframes: int = DEFAULT_ANCHOR_KEYFRAMES
     region: float = DEFAULT_REGION
@@ -339,6 +363,8 @@ class TrackOptions:
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_prior_velocity("tracking.prior_velocity", d.get("prior_velocity", DEFAULT_PRIOR_VELOCITY))
+        check_weight("tracking.rescue", d.get("rescue", DEFAULT_RESCUE))
+        check_count("tracking.rescue_evals", d.get("rescue_evals", DEFAULT_RESCUE_EVALS))
         check_choice("tracking.stills", d.get("stills", DEFAULT_STILLS), STILLS_MODES)
         check_choice("tracking.skinning", d.get("skinning", DEFAULT_SKINNING), SKINNING_MODES)
         if not isinstance(d.get("edge_visibility", True), bool):
@@ -372,6 +398,8 @@ class FrameResult:
     n_evals, n_calls : criterion evaluations / renderer passes this frame.
     seconds : wall time of the frame.
     warnings : list of str.
+    rescued : tuple of the sides whose pose the rescue search refined this frame (``TrackOptions.rescue``).
+    arm_criterion : dict side -> the whole-arm criterion the rescue compared, at the final pose.
     """
 
     frame: int
@@ -386,6 +414,8 @@ class FrameResult:
     n_calls: int
     seconds: float
     warnings: list = field(default_factory=list)
+    rescued: tuple = ()
+    arm_criterion: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -462,9 +492,48 @@ def _steady(crit, hist):
                if len(hist.get(p, ())) >= 3)
 
 
+def _rescue_due(value, hist, margin):
+    """True when the whole-arm criterion ``value`` is more than ``margin`` above the median of the last
+    :data:`RESCUE_FRAMES` values of ``hist`` (at least 3 of them); never when ``margin`` is 0."""
+    return bool(margin > 0 and len(hist) >= 3 and np.isfinite(value)
+                and value > np.median(hist[-RESCUE_FRAMES:]) + margin)
+
+
+def _arm_masks(side):
+    """The part ids of a whole arm (upper arm, forearm, hand)."""
+    return [_part_id(f"{p}_{side}") for p in ("upper_arm", "forearm", "hand")]
+
+
+def _arm_criterion(renderer, arm, pose, root_offset):
+    """The whole arm's criterion E at ``pose`` (one evaluation, upper arm + forearm + hand scored)."""
+    renderer.begin_part(arm.upper, pose, mask_parts=_arm_masks(arm.side), root_offset=root_offset)
+    err = float(renderer.evaluate(pose[None]).E[0])
+    renderer.end_part()
+    return err
+
+
+def _rescue(renderer, arm, pose, params, opt, hist, root_offset):
+    """``TrackOptions.rescue`` for one arm after its hierarchical searches: ``params`` (5,) found so far,
+    ``hist`` the arm's whole-arm criterion of earlier frames (appended to). Returns (params, pose,
+    evaluations, renderer calls, rescued, the whole-arm criterion at the returned pose)."""
+    err = _arm_criterion(renderer, arm, pose, root_offset)
+    n_evals = n_calls = 1
+    rescued = _rescue_due(err, hist, opt.rescue)
+    if rescued:
+        so = AnnealOptions(method="nm", max_evals=opt.rescue_evals, seed=opt.search.seed)
+        params, _, ne, nc = _search_part(renderer, arm, pose, params, opt.dofs.free(range(5)), arm.upper,
+                                         _arm_masks(arm.side), so, opt.step_scale, root_offset, smooth=opt.smooth)
+        pose = arm.apply(pose, params)[0]
+        err = _arm_criterion(renderer, arm, pose, root_offset)
+        n_evals, n_calls = n_evals + ne + 1, n_calls + nc + 1
+    if np.isfinite(err):   # an arm no view sees has no criterion to compare with
+        hist.append(err)
+    return params, pose, n_evals, n_calls, rescued, err
+
+
 def arm_interest(faces, vertex_parts, arms):
     """(F,) bool: the triangles of the tracked arms (upper arm, forearm, hand of each side)."""
-    arm_parts = [_part_id(f"{p}_{s}") for s in arms for p in ("upper_arm", "forearm", "hand")]
+    arm_parts = [p for s in arms for p in _arm_masks(s)]
     return np.any(np.isin(np.asarray(vertex_parts)[np.asarray(faces)], arm_parts), axis=1)
 
 
@@ -651,6 +720,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
     out, warnings = [], []
     vis_prev = {}
     hist = {}          # part -> criterion per frame (the anchor keyframes' gate)
+    arm_hist = {s: [] for s in arms}   # side -> whole-arm criterion per frame (the rescue's reference)
     torso_bones = [rig.bone_index(b) for b in rig.roles.get("root", [])] or [0]
     stages = _stages(opt)
     plates = None
@@ -749,13 +819,22 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
         if opt.polish_evals > 0:
             for s, a in arms.items():
                 free = opt.dofs.free(range(5))
-                masks = [_part_id(f"{p}_{s}") for p in ("upper_arm", "forearm", "hand")]
+                masks = _arm_masks(s)
                 so = AnnealOptions(method="nm", max_evals=opt.polish_evals, seed=opt.search.seed)
                 cur[s], _, ne, nc = _search_part(renderer, a, pose, cur[s], free, a.upper, masks, so,
                                                  0.5 * opt.step_scale, root_offset)
                 n_evals += ne
                 n_calls += nc
                 pose = a.apply(pose, cur[s])[0]
+        rescued, arm_crit = [], {}
+        if opt.rescue > 0:
+            for s, a in arms.items():
+                cur[s], pose, ne, nc, done, arm_crit[s] = _rescue(renderer, a, pose, cur[s], opt, arm_hist[s],
+                                                                 root_offset)
+                n_evals += ne
+                n_calls += nc
+                if done:
+                    rescued.append(s)
         params = cur
         vis_prev = dict(vis)
         torso = None
@@ -786,12 +865,12 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
                          criterion=crit, error=err, visibility=vis,
                          low_confidence={p: v < LOW_CONFIDENCE_V for p, v in vis.items()},
                          torso_criterion=torso, n_evals=n_evals, n_calls=n_calls,
-                         seconds=time.perf_counter() - t0, warnings=fw)
+                         seconds=time.perf_counter() - t0, warnings=fw, rescued=tuple(rescued), arm_criterion=arm_crit)
         out.append(fr)
         warnings.extend(fw)
         total = n_frames or 0
         msg = (f"frame {frame}: " + ", ".join(f"{p} E={crit[p]:.1f}" for p in crit)
-               + f" ({n_evals} evals, {fr.seconds:.2f} s)")
+               + (f", rescued {'+'.join(rescued)}" if rescued else "") + f" ({n_evals} evals, {fr.seconds:.2f} s)")
         yield Progress(index=index, total=total, result=fr, message=msg)
     return TrackResult(frames=out, warnings=warnings, anchor_frames=bank.frames if bank is not None else [])
 

@@ -76,6 +76,11 @@ class MOCAP_OT_track(bpy.types.Operator):
                                                         "is centred: the last frame's pose plus this fraction "
                                                         "of the predicted change (1 = the constant-velocity "
                                                         "prediction, 0 = the last pose)")
+    rescue: bpy.props.FloatProperty(name="Rescue margin", default=5.0, min=0.0, max=255.0,  # tracker.DEFAULT_RESCUE
+                                    description="After each arm's part searches, refine the arm by a joint search "
+                                                "of all its joints scoring the whole arm when its criterion rose "
+                                                "more than this (intensity units) above its median over the last "
+                                                "frames: catches fast starts the part searches miss; 0 = off")
     anchor: bpy.props.FloatProperty(name="Anchor texture", default=0.6, min=0.0, max=1.0,  # tracker.DEFAULT_ANCHOR
                                     description="Weight of the anchor texture (the first frame's, plus "
                                                 "keyframes) in the image criterion, "
@@ -162,7 +167,8 @@ class MOCAP_OT_track(bpy.types.Operator):
                            region=self.region, stills=self.stills, anchor_detail=self.anchor_detail,
                            edges=self.edges, forearm_edge_gain=self.forearm_edge_gain,
                            edge_visibility=self.edge_visibility, cross_view=self.cross_view,
-                           skinning=self.skinning, prior_velocity=self.prior_velocity)
+                           skinning=self.skinning, prior_velocity=self.prior_velocity,
+                           rescue=self.rescue)
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0

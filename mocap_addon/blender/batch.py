@@ -143,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the shoulder and forearm twists' temporal prior is centred: the last frame's pose "
                         "plus this fraction 0..1 of the constant-velocity prediction's change (default: the "
                         "tracker's, see README; 1 = the prediction itself)")
+    t.add_argument("--rescue", type=float, default=None, metavar="R",
+                   help="after each arm's part searches, refine it by a joint search of all its DOFs scoring the "
+                        "whole arm when its criterion rose more than R intensity units above its median over the "
+                        "last frames (default: the tracker's, see README; 0 = off)")
     t.add_argument("--anchor-keyframes", type=int, default=None, metavar="N",
                    help="texture sets the anchor may hold: later frames showing arm surface it never saw are "
                         "added (default: the tracker's, see README; 1 = the first frame's texture only)")

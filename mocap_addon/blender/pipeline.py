@@ -130,6 +130,9 @@ def cmd_track(args, progress):
     if getattr(args, "prior_velocity", None) is not None:
         check_prior_velocity("--prior-velocity", args.prior_velocity)
         over["prior_velocity"] = args.prior_velocity
+    if getattr(args, "rescue", None) is not None:
+        check_weight("--rescue", args.rescue)
+        over["rescue"] = args.rescue
     if getattr(args, "anchor_keyframes", None) is not None:
         check_count("--anchor-keyframes", args.anchor_keyframes)
         over["anchor_keyframes"] = args.anchor_keyframes

@@ -419,6 +419,9 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
             "torso_criterion": fr.torso_criterion,
             "angles_deg": {s: {k: round(v, 3) for k, v in arm_angles(inputs.rig, fr.pose, s).items()}
                            for s in inputs.sides},
+            "rescued": list(fr.rescued),
+            "arm_criterion": {s: (None if not np.isfinite(v) else round(float(v), 4))
+                              for s, v in fr.arm_criterion.items()},
             "evaluations": fr.n_evals, "renderer_passes": fr.n_calls, "seconds": round(fr.seconds, 4)})
     n = max(len(result.frames), 1)
     out = {"tracking": {
@@ -434,6 +437,8 @@ def report(inputs: TrackInputs, result, seconds=None) -> dict:
         "start_scan": inputs.options.scan,
         "still_views": [c.name for c, _ in inputs.stills],
         "smooth": inputs.options.smooth, "prior_velocity": inputs.options.prior_velocity,
+        "rescue": inputs.options.rescue, "rescue_evals": inputs.options.rescue_evals,
+        "frames_rescued": {s: sum(s in f.rescued for f in result.frames) for s in inputs.sides},
         "twist_in_forearm": inputs.options.twist_in_forearm,
         "arms": list(inputs.sides), "views": [c.name for c in inputs.cameras],
         "frame_start": inputs.frames[0], "frame_end": inputs.frames[-1], "frames_tracked": len(result.frames),

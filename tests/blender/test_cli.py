@@ -194,13 +194,13 @@ def test_track_with_the_background_term_and_anchor_weight(built, job, res):
     with open(job / "take.json") as f:
         doc = json.load(f)
     doc["tracking"] = {"edge_visibility": False, "forearm_edge_gain": 3, "edges": 0.5, "cross_view": 0.25,
-                      "skinning": "linear", "prior_velocity": 0.25}
+                      "skinning": "linear", "prior_velocity": 0.25, "rescue": 3.0, "rescue_evals": 12}
     with open(job / "take_options.json", "w") as f:
         json.dump(doc, f)
     r = C.run_cli(["track", "--scene", out / "subject.blend", "--take", job / "take_options.json", "--frames", "1:3",
                    "--background", "40", "--anchor", "0.5", "--anchor-keyframes", "4", "--region", "0.2",
                    "--stills", "first", "--anchor-detail", "0.5", "--forearm-edge-gain", "4", "--cross-view", "0.75",
-                   "--skinning", "rigid", "--prior-velocity", "1",
+                   "--skinning", "rigid", "--prior-velocity", "1", "--rescue", "0.001",
                    "--out", out / "tracked_bg.blend", "--report", out / "report_bg.json"], res)
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.load(open(out / "report_bg.json"))
@@ -217,6 +217,10 @@ def test_track_with_the_background_term_and_anchor_weight(built, job, res):
     assert rep["tracking"]["cross_view_weight"] == 0.75             # the flag's, not the take's 0.25
     assert rep["tracking"]["skinning"] == "rigid"                   # the flag's, not the take's linear
     assert rep["tracking"]["prior_velocity"] == 1.0                 # the flag's, not the take's 0.25
+    assert rep["tracking"]["rescue"] == 0.001 and rep["tracking"]["rescue_evals"] == 12   # the flag's; the take's
+    fr = rep["tracking"]["frames"]
+    assert all(set(f["arm_criterion"]) == {"l", "r"} for f in fr) and not fr[0]["rescued"]   # no history yet
+    assert rep["tracking"]["frames_rescued"] == {s: sum(s in f["rescued"] for f in fr) for s in "lr"}
     assert rep["tracking"]["anchor_frames"][:1] == [1]   # the first frame's texture is always the first keyframe
 
 

@@ -88,6 +88,8 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     assert props["prior_velocity"].default == pytest.approx(DEFAULT_PRIOR_VELOCITY)
     from mocap_addon.tracker import TRACK_SEARCH_DEFAULTS
     assert props["method"].default == TRACK_SEARCH_DEFAULTS["method"]
+    from mocap_addon.tracker import DEFAULT_RESCUE
+    assert props["rescue"].default == pytest.approx(DEFAULT_RESCUE)
     assert (props["prior_velocity"].hard_min, props["prior_velocity"].hard_max) == (0.0, 1.0)
     assert "Tracked 4 frames" in st.last_report
     fcs = track_io.keyframes.fcurves_for(arm_obj).fcurves

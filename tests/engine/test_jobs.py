@@ -248,6 +248,8 @@ def test_take_load_and_round_trip(take_dir):
     (lambda d: d["tracking"].update(edge_visibility="yes"), "tracking.edge_visibility", "true or false"),
     (lambda d: d["tracking"].update(cross_view=1.5), "tracking.cross_view", "between 0 (off) and 1"),
     (lambda d: d["tracking"].update(prior_velocity=-0.5), "tracking.prior_velocity", "a fraction between 0"),
+    (lambda d: d["tracking"].update(rescue=-5), "tracking.rescue", "0 (off) or positive"),
+    (lambda d: d["tracking"].update(rescue_evals=0), "tracking.rescue_evals", "an integer >= 1"),
     (lambda d: d["tracking"].update(skinning="dual_quaternion"), "tracking.skinning", "must be one of linear, rigid"),
     (lambda d: d["tracking"].update(arms=["l"]), "tracking.arms", "\"track\""),
     (lambda d: d["tracking"].update(search=3), "tracking.search", "must be an object of search options"),

@@ -72,7 +72,8 @@ def test_hierarchy_and_least_occluded_first(setup, sample_rig):
     occ = {f: {PARTS.index("upper_arm_l"): 0.4, PARTS.index("forearm_l"): 0.9,
                PARTS.index("forearm_r"): 0.5} for f in range(N)}
     r = MockRenderer(sample_rig, cams, poses, occlusion=occ)
-    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=40), torso_check=False, twist_in_forearm=False)
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=40), torso_check=False, twist_in_forearm=False,
+                       rescue=0.0)   # the part searches only (the rescue begins its own whole-arm searches)
     run(track(r, sample_rig, frame_images(cams, 1), start, opt))
     begins = [e[1] for e in r.log if e[0] == "begin"]
     a_l, a_r = arms["l"], arms["r"]
@@ -116,7 +117,7 @@ def test_twist_in_forearm_searches_the_shoulder_twist_with_the_forearm(setup, sa
     assert TrackOptions().twist_in_forearm      # the default (bench/TRACKING.md)
     r = MockRenderer(sample_rig, cams, poses)
     opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=120, seed=1), twist_in_forearm=True,
-                       torso_check=False, arms=("l",))
+                       torso_check=False, arms=("l",), rescue=0.0)   # the part searches' begins only
     run(track(r, sample_rig, frame_images(cams, 1), start, opt))
     begins = [e for e in r.log if e[0] == "begin"]
     assert [b[1] for b in begins] == [tuple(arms["l"].upper), tuple(arms["l"].upper)]
@@ -260,7 +261,7 @@ def test_forearm_edge_gain_scales_the_edge_weight_in_the_forearm_searches(setup,
             self.log.append(("edges", w))
 
     opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False,
-                       edges=0.75, forearm_edge_gain=2.0, edge_visibility=False)
+                       edges=0.75, forearm_edge_gain=2.0, edge_visibility=False, rescue=0.0)   # the part searches'
     r = WithEdges(sample_rig, cams, poses)
     run(track(r, sample_rig, frame_images(cams, 2), start, opt))
     weight, seen = None, []
@@ -316,7 +317,7 @@ def test_edge_weight_follows_the_parts_visible_share(setup, sample_rig):
 
     for on in (True, False):
         opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=20, seed=1), torso_check=False,
-                           edges=0.5, forearm_edge_gain=2.0, edge_visibility=on)
+                           edges=0.5, forearm_edge_gain=2.0, edge_visibility=on, rescue=0.0)   # part searches only
         r = Hidden(sample_rig, cams, poses)
         r.searches = []
         res = run(track(r, sample_rig, frame_images(cams, 2), start, opt))
@@ -445,3 +446,48 @@ def test_alt_starts_score_other_starts_in_one_pass(setup, sample_rig):
     for bad in ({"alt_starts": 0.5}, {"alt_starts": [2.5]}, {"alt_starts": [-0.5]}, {"alt_starts": ["x"]}):
         with pytest.raises(MocapError, match="tracking.alt_starts"):
             TrackOptions.from_dict(bad)
+
+
+def test_rescue_is_due_above_a_margin_over_the_recent_median():
+    from mocap_addon.tracker import RESCUE_FRAMES, _rescue_due
+
+    hist = [-10.0, -11.0, -9.0]                   # median -10 (the edge term makes E negative)
+    assert _rescue_due(-4.5, hist, 5.0) and not _rescue_due(-5.5, hist, 5.0)
+    assert not _rescue_due(50.0, hist[:2], 5.0)   # fewer than 3 past frames: nothing to compare with
+    assert not _rescue_due(50.0, hist, 0.0)       # off
+    assert not _rescue_due(float("nan"), hist, 5.0)
+    old = [100.0] * 5 + [10.0] * RESCUE_FRAMES    # only the last RESCUE_FRAMES frames count
+    assert _rescue_due(15.5, old, 5.0)
+    for bad in (-1.0, "x"):
+        with pytest.raises(MocapError, match="tracking.rescue"):
+            TrackOptions.from_dict({"rescue": bad})
+    assert TrackOptions.from_dict({"rescue": 0}).rescue == 0
+    with pytest.raises(MocapError, match="tracking.rescue_evals"):
+        TrackOptions.from_dict({"rescue_evals": 0})
+
+
+def test_rescue_follows_a_sudden_swing_the_part_searches_miss(sample_rig):
+    """The arm holds still for four frames, then swings 30 deg at once. With a 6-evaluation budget per
+    part the hierarchical searches cannot follow; the rescue (the whole arm's error far above its
+    median) searches all five DOFs scoring the whole arm and gets there (no temporal prior here, whose
+    pull towards the found pose would hold it back in these pixel units). Off, nothing is rescued."""
+    cams = two_cameras(sample_rig)
+    a = ArmDofs(sample_rig, "l")
+    still = np.radians([-10.0, 5.0, -20.0, 50.0, -10.0])
+    swung = still + np.radians([30.0, -30.0, 0.0, 0.0, 0.0])
+    truth = [still] * 4 + [swung] * 2
+    poses = {i: a.apply(identity_pose(sample_rig), p)[0] for i, p in enumerate(truth)}
+    start = a.apply(identity_pose(sample_rig), still)[0]
+    got = {}
+    for margin in (2.0, 0.0):   # the mock's criterion is in pixels of reprojection distance
+        opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=6, seed=1), torso_check=False, arms=("l",),
+                           alt_starts=(), scan=False, smooth=0.0, rescue=margin, rescue_evals=80)
+        got[margin] = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, len(truth)),
+                               start, opt))
+    on, off = got[2.0].frames, got[0.0].frames
+    assert all(not f.rescued and not f.arm_criterion for f in off)
+    assert "l" in on[4].rescued and on[4].n_evals > off[4].n_evals
+    err_on = np.degrees(np.abs(on[4].params["l"] - swung))[:2].max()
+    err_off = np.degrees(np.abs(off[4].params["l"] - swung))[:2].max()
+    assert err_on < 0.5 * err_off, (err_on, err_off)
+    assert all(np.isfinite(f.arm_criterion["l"]) for f in on)
