@@ -75,7 +75,7 @@ DEFAULT_SMOOTH = 1.0
 """Defaults of ``TrackOptions.twist_in_forearm`` and ``smooth`` (on with the stills' anchor: bench/TRACKING.md)."""
 
 DEFAULT_RESCUE = 5.0
-DEFAULT_RESCUE_EVALS = 40
+DEFAULT_RESCUE_EVALS = 80
 RESCUE_FRAMES = 10
 """Defaults of ``TrackOptions.rescue`` and ``rescue_evals``, and the history the rescue compares with:
 after an arm's hierarchical searches, its whole-arm criterion (upper arm + forearm + hand scored, one
