@@ -12,7 +12,9 @@ in an *anchor* texture that does not drift: the capture stills' texture and the 
 (:class:`~mocap_addon.texture.AnchorBank`, ``TrackOptions.anchor`` / ``stills`` / ``anchor_detail``),
 and an *edge* term that rewards the searched part's outline for lying on edges of the frame, a cue
 from the pose alone (``TrackOptions.edges``), weighed in each part search by how much of the part the
-views see (``TrackOptions.edge_visibility``).
+views see (``TrackOptions.edge_visibility``). After the hierarchical searches an arm whose whole-arm
+criterion jumped above its recent level is searched once more with all its joints together
+(``TrackOptions.rescue``).
 
 The torso is assumed static (the thesis fixes the shoulders, 7.8): the criterion over the torso
 part is measured every frame and a warning is raised when it rises well above its first-frame value
