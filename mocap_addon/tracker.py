@@ -361,11 +361,10 @@ class TrackOptions:
         search = AnnealOptions.from_dict({**TRACK_SEARCH_DEFAULTS, **(d.pop("search", None) or {})})
         dofs = JointConfig.from_dict(d.pop("dofs", None))
         for k, hi in (("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0), ("cross_view", 1.0), ("smooth", None),
-                      ("background", None), ("edges", None), ("forearm_edge_gain", None)):
+                      ("background", None), ("edges", None), ("forearm_edge_gain", None), ("rescue", None)):
             check_weight(f"tracking.{k}", d.get(k, 0.0), hi)
         check_count("tracking.anchor_keyframes", d.get("anchor_keyframes", 1))
         check_prior_velocity("tracking.prior_velocity", d.get("prior_velocity", DEFAULT_PRIOR_VELOCITY))
-        check_weight("tracking.rescue", d.get("rescue", DEFAULT_RESCUE))
         check_count("tracking.rescue_evals", d.get("rescue_evals", DEFAULT_RESCUE_EVALS))
         check_choice("tracking.stills", d.get("stills", DEFAULT_STILLS), STILLS_MODES)
         check_choice("tracking.skinning", d.get("skinning", DEFAULT_SKINNING), SKINNING_MODES)

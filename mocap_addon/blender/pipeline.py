@@ -122,7 +122,7 @@ def cmd_track(args, progress):
 
     over = {}
     for k, upper in (("background", None), ("anchor", 1.0), ("region", 1.0), ("anchor_detail", 1.0),
-                     ("edges", None), ("forearm_edge_gain", None), ("cross_view", 1.0)):
+                     ("edges", None), ("forearm_edge_gain", None), ("cross_view", 1.0), ("rescue", None)):
         v = getattr(args, k, None)
         if v is not None:
             check_weight(f"--{k.replace('_', '-')}", v, upper)
@@ -130,9 +130,6 @@ def cmd_track(args, progress):
     if getattr(args, "prior_velocity", None) is not None:
         check_prior_velocity("--prior-velocity", args.prior_velocity)
         over["prior_velocity"] = args.prior_velocity
-    if getattr(args, "rescue", None) is not None:
-        check_weight("--rescue", args.rescue)
-        over["rescue"] = args.rescue
     if getattr(args, "anchor_keyframes", None) is not None:
         check_count("--anchor-keyframes", args.anchor_keyframes)
         over["anchor_keyframes"] = args.anchor_keyframes
