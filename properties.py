@@ -26,7 +26,6 @@ Property names (stable; other operators read them — keep backward compatible):
                            results of build (chapter 4) and refine (chapter 6), None before
       # Settings shown in the panels
       .subject_height_m    float (0 = unknown)
-      .build_stage         enum 'INTERMEDIATE' | 'FULL'
       .estimate_focal      bool, estimate focal lengths where none is given
       .bundle_adjust       bool, final bundle adjustment
       .stance_fit          bool, pose the generic rig like the subject before the warp
@@ -198,9 +197,6 @@ class MOCAP_PG_state(bpy.types.PropertyGroup):
 
     subject_height_m: bpy.props.FloatProperty(name="Subject height (m)", default=0.0, min=0.0, max=3.0,
                                               description="Known body height; 0 = unknown (scale from the model)")
-    build_stage: bpy.props.EnumProperty(name="Stage", items=(
-        ('INTERMEDIATE', "Intermediate", "Stop after calibration and the landmark warp (chapter 4)"),
-        ('FULL', "Full", "Also refine the shape from silhouettes (chapter 6)")), default='FULL')
     estimate_focal: bpy.props.BoolProperty(name="Estimate focal lengths", default=True)
     bundle_adjust: bpy.props.BoolProperty(name="Bundle adjustment", default=True)
     stance_fit: bpy.props.BoolProperty(name="Fit stance", default=True,

@@ -6,6 +6,7 @@ background or the operator is called from a script (``not self.options.is_invoke
 """
 import json
 import os
+import time
 
 import bpy
 
@@ -15,6 +16,10 @@ _METHODS = (('nm', "Nelder-Mead", "Downhill simplex (annealing at zero temperatu
                                    "than annealing on the footage measured (bench/TRACKING.md)"),
             ('sa', "Simplex annealing", "Nelder-Mead simplex with thermal fluctuations (thesis appendix A)"),
             ('cmaes', "CMA-ES", "Population method; evaluates a whole generation in one render pass"))
+
+
+REPORT_TEXT = "mocap_track_report.json"
+"""Text datablock holding the last tracking run's report (the CLI's ``report.json`` section)."""
 
 
 def _abspath(p):
@@ -143,6 +148,7 @@ class MOCAP_OT_track(bpy.types.Operator):
 
     _timer = None
     _gen = None
+    _result = None
 
     @classmethod
     def poll(cls, context):
@@ -169,16 +175,21 @@ class MOCAP_OT_track(bpy.types.Operator):
                            edge_visibility=self.edge_visibility, cross_view=self.cross_view,
                            skinning=self.skinning, prior_velocity=self.prior_velocity,
                            rescue=self.rescue)
+        st = context.scene.mocap
+        generic = track_io.generic_rig(context.scene, "Also key the generic rig") if st.apply_to_generic else None
         self._inputs = track_io.prepare(take, context.scene, opt)
         self._n = len(self._inputs.frames)
         self._done = 0
-        self._gen = track_io.run(self._inputs)
+        self._result = None
+        self._t0 = time.perf_counter()
+        self._gen = track_io.run(self._inputs, keyer=track_io.keyer_for(self._inputs, generic))
 
     def _step(self, context):
         """Advance one frame; False when finished."""
         try:
             p = next(self._gen)
-        except StopIteration:
+        except StopIteration as stop:
+            self._result = stop.value
             return False
         self._done = p.index + 1
         context.scene.mocap.last_report = f"Tracking {self._done}/{self._n}: {p.message}"
@@ -189,6 +200,12 @@ class MOCAP_OT_track(bpy.types.Operator):
         n = self._done
         msg = (f"Tracking cancelled after {n} of {self._n} frames; keyframes kept" if cancelled
                else f"Tracked {n} frames")
+        if self._result is not None:   # the CLI's report.json, in the .blend (Text Editor)
+            from ..mocap_addon.blender import output, track_io
+            rep = track_io.report(self._inputs, self._result, time.perf_counter() - self._t0)
+            text = bpy.data.texts.get(REPORT_TEXT) or bpy.data.texts.new(REPORT_TEXT)
+            text.from_string(output.to_json(rep))
+            msg += f"; report in the text {REPORT_TEXT!r}"
         context.scene.mocap.last_report = msg
         self.report({'WARNING' if cancelled else 'INFO'}, msg)
 

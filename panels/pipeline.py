@@ -21,7 +21,6 @@ class MOCAP_PT_build(_Base, bpy.types.Panel):
         draw_status(layout, *status.build_status(context.scene))
         col = layout.column()
         col.use_property_split = True
-        col.prop(st, "build_stage")
         col.prop(st, "subject_height_m")
         col.prop(st, "estimate_focal")
         col.prop(st, "bundle_adjust")

@@ -27,6 +27,11 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def to_json(data) -> str:
+    """``data`` as the indented JSON of the reports (numpy values converted; no NaN)."""
+    return json.dumps(data, indent=1, default=_json_default, allow_nan=False)
+
+
 def _default_mode() -> int:
     """Permission bits a plain ``open(path, "w")`` would give (0666 less the umask)."""
     mask = os.umask(0)

@@ -400,6 +400,28 @@ def write_results(arm_obj, rig, frame_results, sides):
     keyframes.write_pose_keys(arm_obj, frames, poses, bones, props=props)
 
 
+def generic_rig(scene, what):
+    """The scene's generic rig (``scene.mocap.armature``, the Model panel's) for keying the tracked
+    rotations onto it too; ``what`` names the setting in the error (the CLI flag or the panel's)."""
+    st = getattr(scene, "mocap", None)
+    if st is None:
+        raise MocapError(f"{what}: {UNREGISTERED}; {REGISTER_HINT}")
+    generic = getattr(st, "armature", None)
+    if generic is None:
+        raise MocapError(f"{what}: the scene names no generic rig (Model panel)")
+    return generic
+
+
+def keyer_for(inputs: TrackInputs, generic=None):
+    """The keyer of :func:`run`: keys the subject rig and, when given, the ``generic`` rig object too
+    (the same local rotations on bones of the same names)."""
+    def keyer(frs):
+        write_results(inputs.arm_obj, inputs.rig, frs, inputs.sides)
+        if generic is not None:
+            write_results(generic, inputs.rig, frs, inputs.sides)
+    return keyer
+
+
 # ------------------------------------------------------------------ report + one-call entry
 METHOD_NAMES = {"anneal": "sa", "sa": "sa", "nelder-mead": "nm", "nm": "nm", "cmaes": "cmaes"}
 
@@ -476,21 +498,8 @@ def track_in_scene(scene, take, method=None, frame_range=None, apply_to_generic=
     if frame_range:
         take.frame_start, take.frame_end = int(frame_range[0]), int(frame_range[1])
     inputs = prepare(take, scene, opt)
-    generic = None
-    if apply_to_generic:
-        st = getattr(scene, "mocap", None)
-        if st is None:
-            raise MocapError(f"--apply-to-generic: {UNREGISTERED}; {REGISTER_HINT}")
-        generic = getattr(st, "armature", None)
-        if generic is None:
-            raise MocapError("--apply-to-generic: the scene names no generic rig (Model panel)")
-
-    def keyer(frs):
-        write_results(inputs.arm_obj, inputs.rig, frs, inputs.sides)
-        if generic is not None:
-            write_results(generic, inputs.rig, frs, inputs.sides)
-
+    generic = generic_rig(scene, "--apply-to-generic") if apply_to_generic else None
     t0 = time.perf_counter()
-    result = drive(run(inputs, renderer=renderer, keyer=keyer),
+    result = drive(run(inputs, renderer=renderer, keyer=keyer_for(inputs, generic)),
                    (lambda p: progress(f"[{p.index + 1}/{len(inputs.frames)}] {p.message}")) if progress else None)
     return report(inputs, result, time.perf_counter() - t0)

@@ -47,6 +47,9 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
         v.frames_path = str(tmp_path / c.name / "f_%04d.png")
     st.frame_start, st.frame_end = 1, 4
     st.initial_pose = 'SCENE'
+    generic, _ = rig_builder.build_rig_objects(rig, "Generic", scene=scene)
+    st.armature = generic
+    st.apply_to_generic = True
     assert bpy.ops.mocap.track.poll()
     made = []
 
@@ -96,6 +99,19 @@ def test_track_operator_blocking(tmp_path, monkeypatch):
     b = rig.bone_names[ArmDofs(rig, "l").fore[0]]
     fc = fcs.find(f'pose.bones["{b}"].rotation_quaternion', index=0)
     assert len(fc.keyframe_points) == 4
+    # "Also key the generic rig": the same keys on the generic rig
+    gfc = track_io.keyframes.fcurves_for(generic).fcurves.find(f'pose.bones["{b}"].rotation_quaternion', index=0)
+    assert gfc is not None and len(gfc.keyframe_points) == 4
+    # the run's report (the CLI's report.json section) is kept in a text datablock
+    import json
+    rep = json.loads(bpy.data.texts["mocap_track_report.json"].as_string())
+    assert rep["tracking"]["frames_tracked"] == 4 and len(rep["tracking"]["frames"]) == 4
+    assert "mocap_track_report.json" in st.last_report
+    # asking for the generic rig's keys without a generic rig: a clear error, nothing tracked
+    st.armature = None
+    with pytest.raises(RuntimeError, match="Also key the generic rig: the scene names no generic rig"):
+        bpy.ops.mocap.track(method='nm', max_evals=20)
+    st.apply_to_generic = False
     # bad input -> the operator reports and cancels, nothing tracked
     st.frame_start, st.frame_end = 3, 9
     with pytest.raises(RuntimeError, match="frame 5 is missing"):
