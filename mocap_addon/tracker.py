@@ -86,6 +86,19 @@ intensity units above it, a joint Nelder-Mead search of the arm's DOFs (``rescue
 (bench/TRACKING.md: on bench/tracker.py the straight arm's fast swing at the end of the sequence,
 which the upper-arm search alone could not follow, no longer strays)."""
 
+RESCUE_STEP = 2.0
+"""The rescue's initial simplex steps in multiples of the part searches' (``TrackOptions.step_scale``
+times the DOFs' steps): when a fast swing has already carried the arm past the part searches, a ridge
+of the whole-arm criterion can lie between the pose they found and the true one, and a wider simplex
+steps over it (bench/TRACKING.md)."""
+
+RESCUE_PRIOR_DOFS = (2, 4)
+"""The DOFs on which the rescue keeps the temporal prior ``TrackOptions.smooth``: the shoulder twist
+and the forearm twist (:data:`mocap_addon.joints.DOF_NAMES`), which the images show least (without
+it the twists wandered during a fast forearm twist: bench/TRACKING.md). The shoulder's swing and the
+elbow, which the outline shows, are left to the images: the rescue runs when the arm moved faster
+than the prior expects."""
+
 DEFAULT_PRIOR_VELOCITY = 1.0
 """Default of ``TrackOptions.prior_velocity``: the twists' temporal prior centred on the constant-velocity
 prediction, as before the option. On bench/tracker.py (annealing seeds 0-15) 0.5 removed the left-twist
@@ -294,8 +307,9 @@ class TrackOptions:
         evaluation, intensity units as E) is compared with its median over the last
         :data:`RESCUE_FRAMES` frames; when it is more than ``rescue`` above that median (the fit went
         bad: a fast start, a part lost), a joint Nelder-Mead search of all the arm's free DOFs
-        scoring the whole arm (``rescue_evals`` evaluations, the initial steps, the temporal prior
-        centred on the hierarchical result) refines the pose. A fast start of the straight upper arm
+        scoring the whole arm (``rescue_evals`` evaluations, :data:`RESCUE_STEP` times the initial
+        steps, the temporal prior on the twists only (:data:`RESCUE_PRIOR_DOFS`), centred on the
+        hierarchical result) refines the pose. A fast start of the straight upper arm
         is what the upper arm alone shows too weakly to overcome the temporal prior, and the forearm
         search cannot move the shoulder's swing; scored together the forearm and hand pull it along.
         0 = off (the thesis's hierarchy only); default :data:`DEFAULT_RESCUE`. The frames and arms
@@ -522,8 +536,11 @@ def _rescue(renderer, arm, pose, params, opt, hist, root_offset):
     rescued = _rescue_due(err, hist, opt.rescue)
     if rescued:
         so = AnnealOptions(method="nm", max_evals=opt.rescue_evals, seed=opt.search.seed)
+        prior = np.zeros(len(params))
+        prior[list(RESCUE_PRIOR_DOFS)] = opt.smooth
         params, _, ne, nc = _search_part(renderer, arm, pose, params, opt.dofs.free(range(5)), arm.upper,
-                                         _arm_masks(arm.side), so, opt.step_scale, root_offset, smooth=opt.smooth)
+                                         _arm_masks(arm.side), so, opt.step_scale * RESCUE_STEP, root_offset,
+                                         smooth=prior)
         pose = arm.apply(pose, params)[0]
         err = _arm_criterion(renderer, arm, pose, root_offset)
         n_evals, n_calls = n_evals + ne + 1, n_calls + nc + 1
@@ -593,6 +610,7 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     is scored first (:func:`_scan_start`), or None; edge_weight : when given, the edge term's weight
     times the part's visible share at ``params`` (:func:`_visible_share`) is sent through the callable
     ``set_edges`` before the search (``TrackOptions.edge_visibility``; counted as one evaluation);
+    smooth : the temporal prior's weight, one for all DOFs or (5,) per DOF (:class:`_Objective`);
     centre : (5,) where the temporal prior ``smooth`` is centred (:func:`_prior_centre`; default ``params``).
 
     Returns
@@ -651,13 +669,14 @@ def _prior_centre(arm, last, start, cur, fraction):
 
 class _Objective:
     """Batched criterion of a parameter subset: (K, d) -> (K,), remembering the best EvalResult row.
-    ``params`` (5,) fills the DOFs not searched; the temporal prior ``smooth`` is centred on ``centre``
-    (5,), default ``params``."""
+    ``params`` (5,) fills the DOFs not searched; the temporal prior ``smooth`` (one weight, or (5,) per
+    DOF) is centred on ``centre`` (5,), default ``params``."""
 
     def __init__(self, renderer, arm, pose, params, idx, smooth=0.0, centre=None):
         self.r, self.arm, self.pose, self.params, self.idx = renderer, arm, pose, params, list(idx)
         self.centre = params if centre is None else centre
-        self.smooth = float(smooth)
+        self.weights = None if np.ndim(smooth) == 0 else np.asarray(smooth, float)[self.idx]
+        self.smooth = float(np.max(smooth)) if np.size(smooth) else 0.0
         self.best = (np.inf, None, None)
 
     def full(self, X):
@@ -672,7 +691,10 @@ class _Objective:
         if self.smooth > 0 and self.idx:
             # temporal prior: quadratic in the distance from its centre, one initial step = smooth
             d = (P[:, self.idx] - self.centre[self.idx]) / self.arm.step[self.idx]
-            E = E + self.smooth * np.einsum("ki,ki->k", d, d)
+            if self.weights is None:
+                E = E + self.smooth * np.einsum("ki,ki->k", d, d)
+            else:
+                E = E + np.einsum("ki,ki,i->k", d, d, self.weights)
         i = int(np.argmin(E))
         if E[i] < self.best[0]:
             self.best = (float(E[i]), float(res.error[i]), float(res.occlusion_ratio[i]))

@@ -171,6 +171,10 @@ def test_smooth_prior_adds_the_quadratic_step_distance_from_the_start(sample_rig
     expect = 3.0 + 2.0 * (((X - start[idx]) / steps) ** 2).sum(axis=1)
     assert np.allclose(obj(X), expect)
     assert np.allclose(_Objective(_Flat(), arm, identity_pose(sample_rig), start, idx)(X), 3.0)
+    # per-DOF weights (the rescue's prior on the twists only): each searched DOF with its own weight
+    w = np.array([0.0, 0.0, 1.0, 0.0, 2.0])
+    per = _Objective(_Flat(), arm, identity_pose(sample_rig), start, idx, smooth=w)
+    assert np.allclose(per(X), 3.0 + 2.0 * ((X[:, 1] - start[4]) / steps[1]) ** 2)
     assert TrackOptions.from_dict({"smooth": 1.5, "anchor": 0.3}).smooth == 1.5
     assert TrackOptions.from_dict({"anchor_keyframes": 4}).anchor_keyframes == 4
     assert TrackOptions.from_dict({"region": 0.25}).region == 0.25
@@ -491,3 +495,40 @@ def test_rescue_follows_a_sudden_swing_the_part_searches_miss(sample_rig):
     err_off = np.degrees(np.abs(off[4].params["l"] - swung))[:2].max()
     assert err_on < 0.5 * err_off, (err_on, err_off)
     assert all(np.isfinite(f.arm_criterion["l"]) for f in on)
+
+
+def test_rescue_leaves_swing_to_the_images_and_widens_its_steps(sample_rig, monkeypatch):
+    """The rescue keeps the temporal prior on the twists only (``RESCUE_PRIOR_DOFS``) and starts with
+    ``RESCUE_STEP`` times the part searches' steps. With a prior strong enough to hold the part searches
+    at the still pose, the rescue still follows a sudden 30 deg swing; with the prior on every DOF (the
+    rescue before) it is held back."""
+    import mocap_addon.tracker as T
+
+    assert set(T.RESCUE_PRIOR_DOFS) == {2, 4} and T.RESCUE_STEP > 1
+    cams = two_cameras(sample_rig)
+    a = ArmDofs(sample_rig, "l")
+    still = np.radians([-10.0, 5.0, -20.0, 50.0, -10.0])
+    swung = still + np.radians([30.0, -30.0, 0.0, 0.0, 0.0])
+    truth = [still] * 4 + [swung] * 2
+    poses = {i: a.apply(identity_pose(sample_rig), p)[0] for i, p in enumerate(truth)}
+    start = a.apply(identity_pose(sample_rig), still)[0]
+    steps = []
+    real_minimize = T.minimize
+
+    def spy(fun, x0, step, *args, **kw):
+        if len(x0) == 5:
+            steps.append(np.array(step))
+        return real_minimize(fun, x0, step, *args, **kw)
+
+    monkeypatch.setattr(T, "minimize", spy)
+    err = {}
+    for dofs in ((2, 4), (0, 1, 2, 3, 4)):
+        monkeypatch.setattr(T, "RESCUE_PRIOR_DOFS", dofs)
+        opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=6, seed=1), torso_check=False, arms=("l",),
+                           alt_starts=(), scan=False, smooth=20.0, rescue=2.0, rescue_evals=80)
+        fr = run(track(MockRenderer(sample_rig, cams, poses), sample_rig, frame_images(cams, len(truth)),
+                       start, opt)).frames
+        assert "l" in fr[4].rescued
+        err[dofs] = np.degrees(np.abs(fr[4].params["l"] - swung))[:2].max()
+    assert err[(2, 4)] < 3.0 and err[(0, 1, 2, 3, 4)] > 2 * err[(2, 4)], err
+    assert steps and np.allclose(steps[0], T.RESCUE_STEP * a.step)
