@@ -676,7 +676,7 @@ class _Objective:
         self.r, self.arm, self.pose, self.params, self.idx = renderer, arm, pose, params, list(idx)
         self.centre = params if centre is None else centre
         self.weights = None if np.ndim(smooth) == 0 else np.asarray(smooth, float)[self.idx]
-        self.smooth = float(np.max(smooth)) if np.size(smooth) else 0.0
+        self.smooth = float(np.max(smooth))   # > 0: some DOF has a prior
         self.best = (np.inf, None, None)
 
     def full(self, X):
