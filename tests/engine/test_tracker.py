@@ -470,18 +470,24 @@ def test_rescue_is_due_above_a_margin_over_the_recent_median():
         TrackOptions.from_dict({"rescue_evals": 0})
 
 
-def test_rescue_follows_a_sudden_swing_the_part_searches_miss(sample_rig):
-    """The arm holds still for four frames, then swings 30 deg at once. With a 6-evaluation budget per
-    part the hierarchical searches cannot follow; the rescue (the whole arm's error far above its
-    median) searches all five DOFs scoring the whole arm and gets there (no temporal prior here, whose
-    pull towards the found pose would hold it back in these pixel units). Off, nothing is rescued."""
-    cams = two_cameras(sample_rig)
-    a = ArmDofs(sample_rig, "l")
+def _sudden_swing(rig):
+    """The rescue tests' take: the left arm still for four frames, then 30 deg of swing at once.
+    Returns (cameras, ArmDofs, swung params, per-frame params, poses by frame index, start pose)."""
+    cams = two_cameras(rig)
+    a = ArmDofs(rig, "l")
     still = np.radians([-10.0, 5.0, -20.0, 50.0, -10.0])
     swung = still + np.radians([30.0, -30.0, 0.0, 0.0, 0.0])
     truth = [still] * 4 + [swung] * 2
-    poses = {i: a.apply(identity_pose(sample_rig), p)[0] for i, p in enumerate(truth)}
-    start = a.apply(identity_pose(sample_rig), still)[0]
+    poses = {i: a.apply(identity_pose(rig), p)[0] for i, p in enumerate(truth)}
+    return cams, a, swung, truth, poses, a.apply(identity_pose(rig), still)[0]
+
+
+def test_rescue_follows_a_sudden_swing_the_part_searches_miss(sample_rig):
+    """The arm holds still for four frames, then swings 30 deg at once. With a 6-evaluation budget per
+    part the hierarchical searches cannot follow; the rescue (the whole arm's error far above its
+    median) searches all five DOFs scoring the whole arm and gets there (no temporal prior here; the
+    next test adds one). Off, nothing is rescued."""
+    cams, a, swung, truth, poses, start = _sudden_swing(sample_rig)
     got = {}
     for margin in (2.0, 0.0):   # the mock's criterion is in pixels of reprojection distance
         opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=6, seed=1), torso_check=False, arms=("l",),
@@ -505,13 +511,7 @@ def test_rescue_leaves_swing_to_the_images_and_widens_its_steps(sample_rig, monk
     import mocap_addon.tracker as T
 
     assert set(T.RESCUE_PRIOR_DOFS) == {2, 4} and T.RESCUE_STEP > 1
-    cams = two_cameras(sample_rig)
-    a = ArmDofs(sample_rig, "l")
-    still = np.radians([-10.0, 5.0, -20.0, 50.0, -10.0])
-    swung = still + np.radians([30.0, -30.0, 0.0, 0.0, 0.0])
-    truth = [still] * 4 + [swung] * 2
-    poses = {i: a.apply(identity_pose(sample_rig), p)[0] for i, p in enumerate(truth)}
-    start = a.apply(identity_pose(sample_rig), still)[0]
+    cams, a, swung, truth, poses, start = _sudden_swing(sample_rig)
     steps = []
     real_minimize = T.minimize
 
