@@ -17,8 +17,8 @@ criterion jumped above its recent level is searched once more with all its joint
 (``TrackOptions.rescue``).
 
 The torso is assumed static (the thesis fixes the shoulders, 7.8): the criterion over the torso
-part is measured every frame and a warning is raised when it rises well above its first-frame value
-(the subject moved, so the puppet's torso no longer matches the images).
+part is measured every few frames and a warning is raised when it rises well above its level just
+after the first frame (the subject moved, so the puppet's torso no longer matches the images).
 
 :func:`track` is a generator: it yields a :class:`Progress` per frame and returns a
 :class:`TrackResult`; the modal operator, the batch CLI and the tests all drive the same generator.
@@ -327,7 +327,8 @@ class TrackOptions:
         "off" not at all. Default :data:`DEFAULT_STILLS`.
     torso_check_every : int, measure the torso criterion every N frames (it costs a full render).
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
-        first-frame value (and ``torso_warn_min`` more intensity units).
+        baseline (and ``torso_warn_min`` more intensity units); the baseline is its first value after
+        the first frame when the textures are learned (the first frame's own texture flatters it).
     """
 
     arms: tuple = ("l", "r")
@@ -866,7 +867,10 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             r = renderer.evaluate(pose[None])
             renderer.end_part()
             torso = float(r.error[0]) if np.isfinite(r.error[0]) else None
-            if torso is not None:
+            # the baseline is the first check after the first frame: the first frame is scored against
+            # the texture learned from that very frame, about a third of what a static torso scores later
+            # (bench/tracker.py: 2.6 then 5.5-9.3 with the torso still; 14.8 or more moved by 2 cm)
+            if torso is not None and (index > 0 or textures is None):
                 if torso0 is None:
                     torso0 = torso
                 elif torso > opt.torso_warn_factor * torso0 and torso > torso0 + opt.torso_warn_min:

@@ -99,6 +99,49 @@ def test_static_torso_warning(setup, sample_rig):
     assert warned and min(warned) == 5
 
 
+class _NoLearner:
+    """A texture learner that learns nothing: only the calls the tracker makes."""
+    textures = None
+
+    def update(self, *args, **kwargs):
+        return True
+
+    def due(self, frame):
+        return False
+
+
+class _FlatteredFirstFrame(MockRenderer):
+    """The torso criterion 1.0 on the first frame (scored against the texture learned from it) and
+    2.5 on every later one, the subject never moving."""
+
+    def begin_part(self, search_bones, pose, mask_parts=None, **kwargs):
+        from mocap_addon.tracker import _part_id
+        self.torso = list(mask_parts or ()) == [_part_id("torso")]
+        super().begin_part(search_bones, pose, mask_parts, **kwargs)
+
+    def evaluate(self, poses):
+        res = super().evaluate(poses)
+        if self.torso:
+            res.error = np.full(len(res.E), 1.0 if self.frame == 0 else 2.5)
+            res.E = res.error.copy()
+        return res
+
+
+def test_torso_baseline_skips_the_frame_its_texture_was_learned_from(setup, sample_rig):
+    """With textures learned on the first frame, the static-torso check's baseline is its first value
+    after that frame: a still torso scoring 2.5 after 1.0 on the first frame raises no warning (it did
+    when the first frame was the baseline); without a learner the first frame is the baseline."""
+    cams, arms, P, poses, start = setup
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=10), torso_warn_min=1.0, torso_check_every=1,
+                       arms=("l",), anchor=0.0, rescue=0.0)
+    learned = run(track(_FlatteredFirstFrame(sample_rig, cams, poses), sample_rig, frame_images(cams, 5), start, opt,
+                        textures=_NoLearner()))
+    assert [f.torso_criterion for f in learned.frames] == [1.0, 2.5, 2.5, 2.5, 2.5]
+    assert not [w for w in learned.warnings if "torso" in w]
+    given = run(track(_FlatteredFirstFrame(sample_rig, cams, poses), sample_rig, frame_images(cams, 5), start, opt))
+    assert len([w for w in given.warnings if "torso" in w]) == 4
+
+
 def test_options_from_dict():
     o = TrackOptions.from_dict({"arms": ["l"], "search": {"method": "cmaes", "max_evals": 99},
                                 "dofs": {"fixed": ["forearm_twist"]}, "predict": False})
