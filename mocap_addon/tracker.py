@@ -329,6 +329,9 @@ class TrackOptions:
     torso_warn_factor : float, warn when the torso criterion exceeds this factor times its
         baseline (and ``torso_warn_min`` more intensity units); the baseline is its first value after
         the first frame when the textures are learned (the first frame's own texture flatters it).
+    torso_warn_min : float, intensity units (default 8): with the torso still the criterion rose up to
+        5.6 above the baseline as the arms moved in front of it (``make demo``'s take; 2.4 on
+        bench/tracker.py's), with the puppet shifted by 5 cm at least 12.5 (2 cm: 7.9; bench/TRACKING.md).
     """
 
     arms: tuple = ("l", "r")
@@ -358,7 +361,7 @@ class TrackOptions:
     stills: str = DEFAULT_STILLS
     anchor_detail: float = DEFAULT_ANCHOR_DETAIL
     torso_warn_factor: float = 1.5
-    torso_warn_min: float = 5.0
+    torso_warn_min: float = 8.0
     cross_view: float = DEFAULT_CROSS_VIEW
     skinning: str = DEFAULT_SKINNING
 

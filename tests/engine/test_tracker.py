@@ -112,7 +112,8 @@ class _NoLearner:
 
 class _FlatteredFirstFrame(MockRenderer):
     """The torso criterion 1.0 on the first frame (scored against the texture learned from it) and
-    2.5 on every later one, the subject never moving."""
+    2.5 on every later one, the subject never moving (or ``torso[frame]`` when given)."""
+    torso_values = None
 
     def begin_part(self, search_bones, pose, mask_parts=None, **kwargs):
         from mocap_addon.tracker import _part_id
@@ -122,7 +123,8 @@ class _FlatteredFirstFrame(MockRenderer):
     def evaluate(self, poses):
         res = super().evaluate(poses)
         if self.torso:
-            res.error = np.full(len(res.E), 1.0 if self.frame == 0 else 2.5)
+            v = self.torso_values[self.frame] if self.torso_values else 1.0 if self.frame == 0 else 2.5
+            res.error = np.full(len(res.E), v)
             res.E = res.error.copy()
         return res
 
@@ -140,6 +142,23 @@ def test_torso_baseline_skips_the_frame_its_texture_was_learned_from(setup, samp
     assert not [w for w in learned.warnings if "torso" in w]
     given = run(track(_FlatteredFirstFrame(sample_rig, cams, poses), sample_rig, frame_images(cams, 5), start, opt))
     assert len([w for w in given.warnings if "torso" in w]) == 4
+
+
+@pytest.mark.parametrize("values, warned", [
+    ((0.4, 2.1, 4.4, 7.7, 6.8), set()),     # make demo's still torso (frames 1, 6, 16, 41, 116)
+    ((2.6, 6.9, 9.3, 7.3, 8.4), set()),     # bench/tracker.py's still torso
+    ((2.6, 6.9, 7.0, 19.4, 21.0), {4, 5}),  # the bench's puppet shifted by 5 cm from the fourth check
+])
+def test_torso_warning_defaults_tell_a_still_torso_from_a_moved_one(setup, sample_rig, values, warned):
+    """At the default thresholds (1.5 times the baseline and ``torso_warn_min`` above it) the torso
+    criteria measured with a still torso raise no warning and those of a 5 cm shift do."""
+    cams, arms, P, poses, start = setup
+    r = _FlatteredFirstFrame(sample_rig, cams, poses)
+    r.torso_values = values
+    opt = TrackOptions(search=AnnealOptions(method="nm", max_evals=10), torso_check_every=1, arms=("l",),
+                       anchor=0.0, rescue=0.0)
+    res = run(track(r, sample_rig, frame_images(cams, len(values)), start, opt, textures=_NoLearner()))
+    assert {int(w.split(":")[0].split()[1]) for w in res.warnings if "torso" in w} == warned
 
 
 def test_options_from_dict():
