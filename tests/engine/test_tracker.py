@@ -112,7 +112,7 @@ class _NoLearner:
 
 class _FlatteredFirstFrame(MockRenderer):
     """The torso criterion 1.0 on the first frame (scored against the texture learned from it) and
-    2.5 on every later one, the subject never moving (or ``torso[frame]`` when given)."""
+    2.5 on every later one, the subject never moving (or ``torso_values[frame]`` when given)."""
     torso_values = None
 
     def begin_part(self, search_bones, pose, mask_parts=None, **kwargs):
