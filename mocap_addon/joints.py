@@ -28,6 +28,9 @@ from .errors import MocapError
 
 DOF_NAMES = ("shoulder_x", "shoulder_z", "shoulder_twist", "elbow", "forearm_twist")
 
+TWIST_DOFS = (DOF_NAMES.index("shoulder_twist"), DOF_NAMES.index("forearm_twist"))
+"""Indices of the two axial rotations, which the images show least (the tracker's priors treat them apart)."""
+
 DEFAULT_LIMITS_DEG = {
     "shoulder_x": (-150.0, 150.0),
     "shoulder_z": (-150.0, 150.0),

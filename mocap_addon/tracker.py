@@ -34,7 +34,7 @@ import numpy as np
 from .anneal import AnnealOptions, minimize
 from .criterion import LOW_CONFIDENCE_V
 from .errors import MocapError
-from .joints import STAGES, ArmDofs, JointConfig
+from .joints import STAGES, TWIST_DOFS, ArmDofs, JointConfig
 from .rig import PARTS
 from .skeleton import skin
 from .texture import AnchorBank, match_colours
@@ -92,7 +92,7 @@ times the DOFs' steps): when a fast swing has already carried the arm past the p
 of the whole-arm criterion can lie between the pose they found and the true one, and a wider simplex
 steps over it (bench/TRACKING.md)."""
 
-RESCUE_PRIOR_DOFS = (2, 4)
+RESCUE_PRIOR_DOFS = TWIST_DOFS
 """The DOFs on which the rescue keeps the temporal prior ``TrackOptions.smooth``: the shoulder twist
 and the forearm twist (:data:`mocap_addon.joints.DOF_NAMES`), which the images show least (without
 it the twists wandered during a fast forearm twist: bench/TRACKING.md). The shoulder's swing and the
@@ -651,7 +651,7 @@ def _search_part(renderer, arm, pose, params, free, bones, masks, options, step_
     return out, obj, n_evals, n_calls
 
 
-PRIOR_VELOCITY_DOFS = (2, 4)
+PRIOR_VELOCITY_DOFS = TWIST_DOFS
 """The DOFs whose temporal prior ``TrackOptions.prior_velocity`` moves: the shoulder twist and the
 forearm twist (:data:`mocap_addon.joints.DOF_NAMES`), the rotations the images show least."""
 
@@ -872,7 +872,7 @@ def track(renderer, rig, frames: Iterable, initial_pose, options: TrackOptions |
             torso = float(r.error[0]) if np.isfinite(r.error[0]) else None
             # the baseline is the first check after the first frame: the first frame is scored against
             # the texture learned from that very frame, about a third of what a static torso scores later
-            # (bench/tracker.py: 2.6 then 5.5-9.3 with the torso still; 14.8 or more moved by 2 cm)
+            # (bench/tracker.py: 2.6 then 5.5-9.3 with the torso still; torso_warn_min: bench/TRACKING.md)
             if torso is not None and (index > 0 or textures is None):
                 if torso0 is None:
                     torso0 = torso

@@ -47,7 +47,7 @@ def write_json_atomic(path: str, data) -> str:
     try:
         os.chmod(tmp, _default_mode())  # mkstemp makes 0600; a report is an ordinary output file
         with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1, default=_json_default, allow_nan=False)
+            f.write(to_json(data))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
