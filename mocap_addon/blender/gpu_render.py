@@ -127,9 +127,10 @@ _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
 def _tile_sums(img, nrows, th, ncols, tw):
     """(nrows * ncols, 3) float64 sums of channels 0-2 (the criterion's: error, visible, in mask) of the
     ``th x tw`` tiles of ``img`` ((nrows th, ncols tw, 4)), tile order row-major. Summing one axis at a
-    time is ~6x faster than numpy's two-axis reduction."""
-    t = img[..., :3].astype(np.float64).reshape(nrows, th, ncols, tw, 3)
-    return t.sum(axis=1).sum(axis=2).reshape(-1, 3)
+    time, the rows first (in float64 straight from the float32 pixels, all four channels: no strided
+    copy), is ~15x faster than numpy's two-axis reduction; both sums run row by row, column by column."""
+    t = np.add.reduce(img.reshape(nrows, th, ncols * tw * 4), axis=1, dtype=np.float64)
+    return t.reshape(nrows, ncols, tw, 4).sum(axis=2)[..., :3].reshape(-1, 3)
 
 
 def _top4(weights):
@@ -573,15 +574,18 @@ class GPUPartRenderer:
         nx = cv2.Sobel(ms, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]
         ny = -cv2.Sobel(ms, cv2.CV_32F, 0, 1, ksize=3)[ys, xs]   # GL rows go up, image rows down
         nn = np.hypot(nx, ny) + 1e-6
-        v_of, k_of = tile // K, tile % K
         P = self._part
         roi, size = P["roi_px"], self._img_size   # (nV, 4) x0, y0, x1, y1; (nV, 2) W, H
-        px = (xs - shifts[k_of, v_of, 0]).astype(np.int64)        # ROI-GL coordinates
-        py = (ys - shifts[k_of, v_of, 1]).astype(np.int64)
-        col = np.clip(roi[v_of, 0] + px, 0, size[v_of, 0] - 1)
-        row = np.clip(roi[v_of, 3] - 1 - py, 0, size[v_of, 1] - 1)
         gx, gy, off = self._grads()
-        at = off[v_of] + row * size[v_of, 0] + col
+        # per tile v K + k: framebuffer px -> image px (through the ROI: col = x0 + x - shift_x, row =
+        # y1 - 1 - (y - shift_y)), the image's last column / row, its offset and width in the gradients
+        v_t = np.repeat(np.arange(nV), K)
+        sh = shifts.transpose(1, 0, 2).reshape(n, 2).astype(np.int64)
+        tab = np.stack([roi[v_t, 0] - sh[:, 0], roi[v_t, 3] - 1 + sh[:, 1], size[v_t, 0] - 1, size[v_t, 1] - 1,
+                        off[v_t], size[v_t, 0]], axis=1)[tile]
+        col = np.clip(tab[:, 0] + xs, 0, tab[:, 2])
+        row = np.clip(tab[:, 1] - ys, 0, tab[:, 3])
+        at = tab[:, 4] + row * tab[:, 5] + col
         a = np.abs(gx[at] * nx + gy[at] * ny) / nn
         sums = np.bincount(tile, weights=a, minlength=n).reshape(nV, K).T
         cnt = np.bincount(tile, minlength=n).reshape(nV, K).T.astype(np.float64)

@@ -673,3 +673,21 @@ def test_edge_term_rewards_outlines_on_real_edges(rig):
     with pytest.raises(Exception, match="edge weight"):
         r.set_edges(-1.0)
     r.set_edges(0.0)
+
+
+def test_tile_sums_match_the_per_axis_float64_sums_bit_for_bit():
+    """``_tile_sums`` (rows summed straight into float64, all four channels) gives exactly the sums of
+    the float64 copy summed rows then columns (what it replaced: the tracker's results did not change),
+    and the per-tile totals of channels 0-2 to rounding."""
+    from mocap_addon.blender.gpu_render import _tile_sums
+
+    rng = np.random.default_rng(4)
+    for nrows, th, ncols, tw in ((1, 48, 2, 32), (3, 16, 5, 64), (2, 80, 1, 16)):
+        img = rng.random((nrows * th, ncols * tw, 4)).astype(np.float32) * 255
+        img[rng.random(img.shape[:2]) < 0.6] = 0.0   # mostly empty, as a pass is
+        ref = img[..., :3].astype(np.float64).reshape(nrows, th, ncols, tw, 3).sum(axis=1).sum(axis=2).reshape(-1, 3)
+        got = _tile_sums(img, nrows, th, ncols, tw)
+        assert got.shape == (nrows * ncols, 3) and got.dtype == np.float64
+        assert np.array_equal(got, ref)
+        tot = img[..., :3].astype(np.float64).reshape(nrows, th, ncols, tw, 3).sum(axis=(1, 3)).reshape(-1, 3)
+        assert np.allclose(got, tot, rtol=1e-12)
