@@ -14,7 +14,9 @@ it prints the quantities of the thesis's Tables 4.5 and 4.6 for setup 3:
 
 all after a 7-DOF similarity fit on the landmarks, with ratios to the floor, the thesis's published
 numbers beside, and wall times (median of repeats) as ratios to the OpenCV baseline. Then the
-unknown-focal test on wide-angle views, the long-lens warning, and the RBF / stance timings.
+unknown-focal test on wide-angle views, the long-lens warning, unknown focal lengths on camera rings
+(the fitted focal start alone against :data:`~mocap_addon.calibrate.FOCAL_STARTS_DEG`), and the RBF /
+stance timings.
 """
 from __future__ import annotations
 
@@ -30,9 +32,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from mocap_addon.bundle import bundle_adjust  # noqa: E402
 from mocap_addon.calib_truth import make_truth, wide_cameras  # noqa: E402
-from mocap_addon.calibrate import View, _transform_cameras, calibrate, landmark_height, similarity_fit  # noqa: E402
+from mocap_addon.calibrate import (FOCAL_STARTS_DEG, View, _transform_cameras, calibrate, landmark_height,  # noqa: E402
+                                   similarity_fit)
+from mocap_addon.camrigs import ring  # noqa: E402
 from mocap_addon.camera import Camera, make_K, rotation_angle_deg  # noqa: E402
-from mocap_addon.errors import MocapWarning  # noqa: E402
+from mocap_addon.errors import MocapError, MocapWarning  # noqa: E402
 from mocap_addon.rbf import warp_rig  # noqa: E402
 from mocap_addon.stance import build_intermediate  # noqa: E402
 
@@ -359,6 +363,39 @@ def main(argv=None):
     fov = {k: 2 * np.degrees(np.arctan(360 / T.cameras[k].focal)) for k in T.cameras}
     print(f"  long lenses (thesis layout, FOV {min(fov.values()):.0f}-{max(fov.values()):.0f} deg): warned poorly determined for "
           f"{poor} ({len(w)} warnings)")
+
+    # ------------------------------------------------------------------ unknown focal, camera rings
+    rings = [(4, 70.0, 0.0, "big_man"), (4, 70.0, 45.0, "big_man"), (5, 55.0, 0.0, "big_man"), (6, 70.0, 0.0, "big_man"),
+             (4, 50.0, 0.0, "tall_woman")]
+    ring_seeds = range(2) if a.quick else range(4)
+    print(f"\nUnknown focal lengths, camera rings around the subject (4-6 views 720x576, 50-70 deg FOV, landmarks "
+          f"where visible, sigma = 1.5 px, {len(ring_seeds)} seed(s) each; camrigs.ring + calib_truth): "
+          f"a calibration counts as failed with a mean camera rotation error > 5 deg or a focal length off > 50 %")
+    tot = {"one": [0, 0], "starts": [0, 0]}
+    for n, fov, start, preset in rings:
+        cells = []
+        for s in ring_seeds:
+            cams = ring(n=n, fov_deg=fov, size=(720, 576), subject_height=1.8, start_deg=start, seed=s)
+            T = make_truth(1.5, seed=s, preset=preset, cameras={c.name: c for c in cams})
+            h = float(T.verts[:, 2].max() - T.verts[:, 2].min())
+            out = []
+            for key, fs in (("one", None), ("starts", FOCAL_STARTS_DEG)):
+                try:
+                    r = calibrate(views_of(T, T.observations, focal=False), model_pts, subject_height_m=h,
+                                  model_height_m=g.height(), bundle=True, focal_starts_deg=fs)
+                    m = metrics(r.cameras, r.points, T)
+                    fe = max(abs(r.cameras[k].focal / T.cameras[k].focal - 1) for k in T.cameras) * 100
+                    fail = m["rot"] > 5 or fe > 50
+                    out.append(f"{m['rot']:.1f} deg/{fe:.0f} %{'!' if fail else ''}")
+                except MocapError as e:
+                    fail = True
+                    out.append(f"error ({str(e)[:30]})!")
+                tot[key][0] += int(fail)
+                tot[key][1] += 1
+            cells.append(" -> ".join(out))
+        print(f"  {n} views, {fov:.0f} deg, first at {start:.0f} deg, {preset}: " + "; ".join(cells))
+    print(f"  mean rotation error / worst focal error, fitted start only -> with the focal starts {FOCAL_STARTS_DEG} "
+          f"deg: failed {tot['one'][0]}/{tot['one'][1]} -> {tot['starts'][0]}/{tot['starts'][1]}")
 
     # ------------------------------------------------------------------ RBF / stance
     G = g.landmark_positions()

@@ -111,6 +111,9 @@ class CalibrationResult:
     setup: int
     given: dict
     focal_estimated: dict = field(default_factory=dict)
+    focal_starts: list = field(default_factory=list)
+    """With focal lengths estimated: per start tried (``start``, ``mean_error_px``, ``focal_px`` per view;
+    None for a start that failed), see :data:`FOCAL_STARTS_DEG`."""
     loop: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
@@ -123,7 +126,7 @@ class CalibrationResult:
                 "view_max_px": self.view_max, "landmark_errors_px": self.landmark_errors,
                 "residuals_px": self.residuals, "iterations": len(self.history), "best_iter": self.best_iter,
                 "converged": self.converged, "stop_reason": self.stop_reason, "history": self.history,
-                "focal_estimated": self.focal_estimated, "loop": {k: v for k, v in self.loop.items()
+                "focal_estimated": self.focal_estimated, "focal_starts": self.focal_starts, "loop": {k: v for k, v in self.loop.items()
                                                                   if k in ("mean_error_px", "iterations")},
                 "cameras": {k: c.to_dict() for k, c in self.cameras.items()},
                 "warnings": list(self.warnings), "timings_s": self.timings}
@@ -202,10 +205,42 @@ def _validate(views, model_points):
 
 
 # ---------------------------------------------------------------------------- the loop
+FOCAL_STARTS_DEG = (35.0, 55.0, 75.0)
+"""Horizontal fields of view (deg) also tried as the starting focal length of every view without one,
+besides the estimate fitted to the generic model's landmarks (:func:`calibrate`'s ``focal_starts_deg``):
+the loop holds the starting focal lengths and only the final bundle adjustment frees them, so a start
+far off (the generic model's stance and proportions are not the subject's; with wide lenses and a
+camera ring the fit often ends at a bound of its 3-120 deg range) can leave the solution in a wrong
+minimum, or on the slide towards an orthographic camera. The start whose calibration reprojects best
+is kept (``CalibrationResult.focal_starts`` lists those tried). Tried only when the fitted start leaves
+doubt (:data:`FOCAL_STARTS_TRUST_PX`)."""
+
+
+FOCAL_STARTS_TRUST_PX = 2.0
+"""The other focal starts are tried only when the fitted start's calibration leaves doubt: an estimated
+focal length poorly determined (``focal_estimated``), or a mean reprojection error above this (px)."""
+
+
+def _trusted(res, reliable_px):
+    """True when a calibration with estimated focal lengths needs no other start (see
+    :data:`FOCAL_STARTS_TRUST_PX`)."""
+    return (res.mean_error <= reliable_px
+            and not any(v["poorly_determined"] for v in res.focal_estimated.values()))
+
+
 def calibrate(views, model_points, subject_height_m=None, model_height_m=None, bundle=False,
               max_iter=100, tol=1e-4, patience=3, weights="pixel", polish=True, fail_px=50.0,
-              bundle_kwargs=None, loop_focal=False, gauge_each_iter=True, on_iter=None, shape_prior_m=0.02):
+              bundle_kwargs=None, loop_focal=False, gauge_each_iter=True, on_iter=None, shape_prior_m=0.02,
+              focal_starts_deg=FOCAL_STARTS_DEG, focal_init=None):
     """Calibrate the cameras and reconstruct the landmarks (thesis ch. 4, setups 1-3).
+
+    With focal lengths to estimate (setup 3, views without ``focal_px``) the calibration starts from the
+    focal lengths fitted to the generic model's landmarks; when that leaves doubt (:func:`_trusted`) it
+    runs again from each of ``focal_starts_deg`` (the same field of view for all those views; None or
+    () = the fitted start only) and the start with the lowest mean reprojection error after the bundle
+    adjustment wins. ``focal_init`` (V,) px (NaN =
+    fit it) sets one start directly (what each of those runs uses). The other parameters are those of
+    a single run:
 
     Parameters
     ----------
@@ -239,9 +274,54 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     -------
     :class:`CalibrationResult`
     """
+    views = list(views)
+    starts = list(focal_starts_deg or ())
+    free = [v.focal_px is None and v.camera is None for v in views]
+    if focal_init is None and starts and any(free) and len(views) >= 2:
+        kw = dict(subject_height_m=subject_height_m, model_height_m=model_height_m, bundle=bundle,
+                  max_iter=max_iter, tol=tol, patience=patience, weights=weights, polish=polish, fail_px=fail_px,
+                  bundle_kwargs=bundle_kwargs, loop_focal=loop_focal, gauge_each_iter=gauge_each_iter,
+                  on_iter=on_iter, shape_prior_m=shape_prior_m, focal_starts_deg=None)
+        t0 = time.perf_counter()
+        inits = [None] + [np.array([(v.size[0] / 2) / np.tan(np.radians(fov) / 2) if f else np.nan
+                                    for v, f in zip(views, free)]) for fov in starts]
+        runs, errors = [], []
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            for i, init in enumerate(inits):
+                try:
+                    runs.append(calibrate(views, model_points, focal_init=init, **kw))
+                except MocapError as e:   # this start failed (e.g. did not converge); another may not
+                    runs.append(None)
+                    errors.append(e)
+                if i == 0 and runs[0] is not None and _trusted(runs[0], reliable_px=FOCAL_STARTS_TRUST_PX):
+                    break   # the fitted start gave a sound calibration: the other starts are not needed
+        ok = [r for r in runs if r is not None]
+        if not ok:
+            raise errors[0]
+        k = min((i for i, r in enumerate(runs) if r is not None), key=lambda i: runs[i].mean_error)
+        best = runs[k]
+        inits = inits[:len(runs)]
+        tried = [{"start": "generic model fit" if i == 0 else f"{starts[i - 1]:g} deg",
+                  "mean_error_px": None if r is None else r.mean_error,
+                  "focal_px": None if r is None else {k: float(c.K[0, 0]) for k, c in r.cameras.items()}}
+                 for i, r in enumerate(runs)]
+        best.focal_starts = tried
+        best.timings["focal_starts"] = time.perf_counter() - t0
+        if k != 0:
+            best.warnings.append(f"focal lengths: the calibration from a {starts[k - 1]:g} deg start reprojected "
+                                 f"best ({best.mean_error:.2f} px; the fit to the generic model "
+                                 + (f"{runs[0].mean_error:.2f} px)" if runs[0] is not None else "failed)"))
+        # re-issue the chosen run's warnings only (the others' concern solutions that were not kept)
+        issued = set()
+        for w_ in caught:
+            m = str(w_.message)
+            if m in best.warnings and m not in issued:
+                issued.add(m)
+                warnings.warn(w_.message, w_.category, stacklevel=2)
+        return best
     t_start = time.perf_counter()
     timings = {}
-    views = list(views)
     if not views:
         raise MocapError("no views to calibrate")
     if len(views) < 2:
@@ -316,6 +396,11 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         for j, v in enumerate(views):
             check_configuration(G0[mask[j]], v.name, [n for n, m in zip(L, mask[j]) if m])
         jf = np.flatnonzero(free_focal)
+        if focal_init is not None:   # a given start for some views: fit only the others
+            fi = np.asarray(focal_init, float)
+            for j in jf[np.isfinite(fi[jf])]:
+                K[j] = make_K(float(fi[j]), views[j].size, views[j].principal_point)
+            jf = jf[~np.isfinite(fi[jf])]
         if len(jf):
             obj0 = np.broadcast_to(G0, (V, N, 3))[jf]
             f0, _, _, _ = estimate_focal_batch(obj0, pix[jf], mask[jf], [views[j].size for j in jf],

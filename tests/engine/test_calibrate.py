@@ -149,6 +149,34 @@ def test_unknown_focal_wide_angle():
     assert np.max(np.abs(errp)) <= 0.03
 
 
+def test_focal_starts_rescue_a_wide_camera_ring():
+    """Four 70 deg cameras around the subject, no focal length given: from the focal lengths fitted to
+    the generic model alone the back camera slides towards an orthographic one (its focal ~24x the
+    truth, 17 m away); the other starts (FOCAL_STARTS_DEG) find the calibration that reprojects
+    best, with every camera within a few degrees and no focal length off by half."""
+    from mocap_addon.calibrate import FOCAL_STARTS_DEG
+    from mocap_addon.camrigs import ring
+
+    cams = ring(n=4, fov_deg=70.0, size=(720, 576), subject_height=1.8, start_deg=45.0, seed=0)
+    T = make_truth(1.5, seed=0, preset="big_man", cameras={c.name: c for c in cams})
+    h = float(T.verts[:, 2].max() - T.verts[:, 2].min())
+    kw = dict(subject_height_m=h, model_height_m=T.generic.height(), bundle=True)
+    out = {}
+    for key, starts in (("fitted", None), ("starts", FOCAL_STARTS_DEG)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MocapWarning)
+            r = calibrate(_views(T, focal=False), _model(T), focal_starts_deg=starts, **kw)
+        fe = max(abs(r.cameras[k].focal / T.cameras[k].focal - 1) for k in T.cameras)
+        out[key] = (fe, _metrics(r.cameras, r.points, T)[1], r)
+    assert out["fitted"][0] > 5.0                       # the slide (a 2313 % focal error when written)
+    fe, rot, r = out["starts"]
+    assert fe < 0.5 and rot < 5.0
+    assert len(r.focal_starts) == 1 + len(FOCAL_STARTS_DEG)
+    best = min(x["mean_error_px"] for x in r.focal_starts if x["mean_error_px"] is not None)
+    assert r.mean_error == pytest.approx(best)
+    assert any("reprojected best" in w for w in r.warnings)
+
+
 def test_long_lens_unknown_focal_warns(truth2):
     with pytest.warns(MocapWarning, match="poorly determined"):
         r = calibrate(_views(truth2, focal=False), _model(truth2))
