@@ -375,16 +375,16 @@ def main(argv=None):
     for n, fov, start, preset in rings:
         cells = []
         for s in ring_seeds:
-            cams = ring(n=n, fov_deg=fov, size=(720, 576), subject_height=1.8, start_deg=start, seed=s)
-            T = make_truth(1.5, seed=s, preset=preset, cameras={c.name: c for c in cams})
-            h = float(T.verts[:, 2].max() - T.verts[:, 2].min())
+            rcams = ring(n=n, fov_deg=fov, size=(720, 576), subject_height=1.8, start_deg=start, seed=s)
+            TR = make_truth(1.5, seed=s, preset=preset, cameras={c.name: c for c in rcams})
+            hr = float(TR.verts[:, 2].max() - TR.verts[:, 2].min())
             out = []
             for key, fs in (("one", None), ("starts", FOCAL_STARTS_DEG)):
                 try:
-                    r = calibrate(views_of(T, T.observations, focal=False), model_pts, subject_height_m=h,
+                    r = calibrate(views_of(TR, TR.observations, focal=False), model_pts, subject_height_m=hr,
                                   model_height_m=g.height(), bundle=True, focal_starts_deg=fs)
-                    m = metrics(r.cameras, r.points, T)
-                    fe = max(abs(r.cameras[k].focal / T.cameras[k].focal - 1) for k in T.cameras) * 100
+                    m = metrics(r.cameras, r.points, TR)
+                    fe = max(abs(r.cameras[k].focal / TR.cameras[k].focal - 1) for k in TR.cameras) * 100
                     fail = m["rot"] > 5 or fe > 50
                     out.append(f"{m['rot']:.1f} deg/{fe:.0f} %{'!' if fail else ''}")
                 except MocapError as e:

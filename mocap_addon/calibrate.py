@@ -492,15 +492,39 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         t0 = time.perf_counter()
         kw = dict(bundle_kwargs or {})
         weak = [v.name for j, v in enumerate(views) if mask[j].sum() < SHAPE_PRIOR_MIN_LANDMARKS]
+        extra = []
         if shape_prior_m and setup == 3 and "shape_prior" not in kw and weak:
-            prior_pts = _shape_prior(P, G0, L)
+            # head/trunk landmarks marked in one view only join the adjustment at their prior position:
+            # one ray and the prior pin such a point, and its pixel then helps pin its camera
+            extra = [n for n in SHAPE_PRIOR_LANDMARKS if n in model_points and n not in lidx
+                     and any(n in v.names_pixels()[0] for v in views)] if SINGLE_VIEW_IN_BUNDLE else []
+            Gx = G.mean(0) + (np.array([np.asarray(model_points[n], float) for n in extra]).reshape(-1, 3)
+                              - G.mean(0)) * scale0
+            prior_pts, prior_x = _shape_prior(P, G0, L, Gx)
             if prior_pts is not None:
-                kw.update(shape_prior=prior_pts, shape_sigma=float(shape_prior_m))
+                kw.update(shape_prior=np.concatenate([prior_pts, prior_x]), shape_sigma=float(shape_prior_m))
                 warn.append(f"view(s) {', '.join(weak)} have fewer than {SHAPE_PRIOR_MIN_LANDMARKS} landmarks: the "
                             f"bundle adjustment also used the generic model's head and trunk layout as a loose "
                             f"prior ({100 * shape_prior_m:.0f} cm); mark more landmarks there if you can")
-        R, t, K, P, binfo = bundle_adjust(R, t, K, P, pix, mask, free_focal=free_focal, prior_f=prior, f_bounds=fb,
-                                          **kw)
+                if extra:
+                    warn.append(f"landmark(s) {', '.join(extra)}, marked in one view only, helped place their "
+                                f"cameras in the bundle adjustment (at the generic model's layout, "
+                                f"{100 * shape_prior_m:.0f} cm); they are not reconstructed")
+            else:
+                extra = []
+        if extra:
+            pix_x, mask_x = np.zeros((V, len(extra), 2)), np.zeros((V, len(extra)), bool)
+            for j, v in enumerate(views):
+                for n, p in zip(*v.names_pixels()):
+                    if n in extra:
+                        pix_x[j, extra.index(n)], mask_x[j, extra.index(n)] = p, True
+            R, t, K, Px, binfo = bundle_adjust(R, t, K, np.concatenate([P, prior_x]), np.concatenate([pix, pix_x], 1),
+                                               np.concatenate([mask, mask_x], 1), free_focal=free_focal,
+                                               prior_f=prior, f_bounds=fb, **kw)
+            P = Px[:N]
+        else:
+            R, t, K, P, binfo = bundle_adjust(R, t, K, P, pix, mask, free_focal=free_focal, prior_f=prior,
+                                              f_bounds=fb, **kw)
         timings["bundle"] = time.perf_counter() - t0
         if not binfo["success"]:
             warn.append(f"bundle adjustment did not converge ({binfo['message']})")
@@ -586,20 +610,28 @@ SHAPE_PRIOR_LANDMARKS = ("head_top", "nose_tip", "chin", "ear_l", "ear_r", "c7",
 subject's (a stance moves the limbs, not these)."""
 
 
+SINGLE_VIEW_IN_BUNDLE = True
+"""With the shape prior on, head/trunk landmarks (:data:`SHAPE_PRIOR_LANDMARKS`) marked in one view only
+join the bundle adjustment at their prior position (one ray and the prior pin such a point; its pixel
+helps pin its camera). They are not returned as reconstructed points."""
+
+
 SHAPE_PRIOR_MIN_LANDMARKS = 12
 """A view with fewer landmarks than this turns the shape prior of the bundle adjustment on."""
 
 
-def _shape_prior(P, G, names):
+def _shape_prior(P, G, names, extra=None):
     """(N, 3) the generic model's head/trunk landmarks aligned onto the points ``P`` by a similarity
-    (NaN rows for the other landmarks), or None when fewer than 4 of them are reconstructed."""
+    (NaN rows for the other landmarks), and the (M, 3) generic points ``extra`` moved by the same
+    similarity; (None, None) when fewer than 4 of them are reconstructed."""
     sel = np.array([n in SHAPE_PRIOR_LANDMARKS for n in names]) & np.all(np.isfinite(P), axis=1)
     if sel.sum() < 4:
-        return None
+        return None, None
     s, Rs, Ts = similarity_fit(G[sel], P[sel])
     out = np.full_like(P, np.nan)
     out[sel] = s * G[sel] @ Rs.T + Ts
-    return out
+    ex = np.zeros((0, 3)) if extra is None else s * np.asarray(extra, float).reshape(-1, 3) @ Rs.T + Ts
+    return out, ex
 
 
 def _centers(R, t):

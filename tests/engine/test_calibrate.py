@@ -276,3 +276,27 @@ def test_shape_prior_pins_a_weakly_observed_view():
         err[sp] = rotation_angle_deg(r.cameras["cam2"].R @ Rs.T, T.cameras["cam2"].R)
         assert any("loose prior" in m for m in r.warnings) == (sp is not None), r.warnings
     assert err[0.02] < 6.0 and err[0.02] < 0.5 * err[None], err
+
+
+def test_single_view_trunk_landmarks_help_the_bundle_but_are_not_reconstructed():
+    """Head/trunk landmarks marked in one view only (a camera ring: the navel seen from the front
+    camera alone) join the bundle adjustment at the generic model's layout, with the shape prior:
+    the report says so, and they are still not returned as reconstructed points."""
+    from mocap_addon.calibrate import SHAPE_PRIOR_LANDMARKS
+    from mocap_addon.camrigs import ring
+
+    cams = ring(n=4, fov_deg=70.0, size=(720, 576), subject_height=1.8, seed=1)
+    T = make_truth(1.5, seed=1, preset="big_man", cameras={c.name: c for c in cams})
+    seen = {}
+    for k, (names, _) in T.observations.items():
+        for n in names:
+            seen.setdefault(n, []).append(k)
+    single = sorted(n for n, v in seen.items() if len(v) == 1 and n in SHAPE_PRIOR_LANDMARKS)
+    assert single   # the ring leaves some trunk landmarks to one camera
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        r = calibrate(_views(T, focal=False), _model(T), subject_height_m=1.8, model_height_m=T.generic.height(),
+                      bundle=True, focal_starts_deg=None)
+    note = [w for w in r.warnings if "marked in one view only, helped place their cameras" in w]
+    assert len(note) == 1 and all(n in note[0] for n in single)
+    assert not set(single) & set(r.points)
