@@ -126,8 +126,8 @@ class CalibrationResult:
                 "view_max_px": self.view_max, "landmark_errors_px": self.landmark_errors,
                 "residuals_px": self.residuals, "iterations": len(self.history), "best_iter": self.best_iter,
                 "converged": self.converged, "stop_reason": self.stop_reason, "history": self.history,
-                "focal_estimated": self.focal_estimated, "focal_starts": self.focal_starts, "loop": {k: v for k, v in self.loop.items()
-                                                                  if k in ("mean_error_px", "iterations")},
+                "focal_estimated": self.focal_estimated, "focal_starts": self.focal_starts,
+                "loop": {k: v for k, v in self.loop.items() if k in ("mean_error_px", "iterations")},
                 "cameras": {k: c.to_dict() for k, c in self.cameras.items()},
                 "warnings": list(self.warnings), "timings_s": self.timings}
 
@@ -238,9 +238,8 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     focal lengths fitted to the generic model's landmarks; when that leaves doubt (:func:`_trusted`) it
     runs again from each of ``focal_starts_deg`` (the same field of view for all those views; None or
     () = the fitted start only) and the start with the lowest mean reprojection error after the bundle
-    adjustment wins. ``focal_init`` (V,) px (NaN =
-    fit it) sets one start directly (what each of those runs uses). The other parameters are those of
-    a single run:
+    adjustment wins (``on_iter`` sees every run's iterations). ``focal_init`` (V,) px (NaN = fit it) sets
+    one start directly (what each of those runs uses). The other parameters are those of a single run:
 
     Parameters
     ----------
@@ -301,10 +300,9 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
             raise errors[0]
         k = min((i for i, r in enumerate(runs) if r is not None), key=lambda i: runs[i].mean_error)
         best = runs[k]
-        inits = inits[:len(runs)]
         tried = [{"start": "generic model fit" if i == 0 else f"{starts[i - 1]:g} deg",
                   "mean_error_px": None if r is None else r.mean_error,
-                  "focal_px": None if r is None else {k: float(c.K[0, 0]) for k, c in r.cameras.items()}}
+                  "focal_px": None if r is None else {n: float(c.K[0, 0]) for n, c in r.cameras.items()}}
                  for i, r in enumerate(runs)]
         best.focal_starts = tried
         best.timings["focal_starts"] = time.perf_counter() - t0
