@@ -327,6 +327,7 @@ class GPUPartRenderer:
         for name, n in (("pos", 3), ("bidx", 4), ("bw", 4)):
             self._geo_fmt.attr_add(id=name, comp_type="F32", len=n, fetch_mode="FLOAT")
         self._ibo_cache = {}
+        self._sel_cache = {}   # a part search's triangles and bone boxes by (bones, scored parts): _selection
         self._occ_cache = {}   # the moving occluders' batches (geometry only, see _occluder_batch)
         self._geo_data = {"pos": np.ascontiguousarray(rig.verts, np.float32), "bidx": bidx, "bw": bw}
         self._targets = {}
@@ -719,7 +720,7 @@ class GPUPartRenderer:
         import gpu
 
         shader.uniform_sampler("bones", data_tex)
-        if not occluder:   # the occluder shader samples the data texture only
+        if not occluder:   # the occluder and zl shaders sample the data texture only
             shader.uniform_sampler("atlas", self._atlas)
         shader.uniform_float("viewproj", matrix_to_gpu(vp) if isinstance(vp, np.ndarray) else vp)
         shader.uniform_float("roi_size", (float(roi_size[0]), float(roi_size[1])))
@@ -739,16 +740,18 @@ class GPUPartRenderer:
         gpu.state.clip_distances_set(0)
         gpu.state.face_culling_set("NONE")
 
-    def _render_static(self, S0, faces_sel, key, view, roi):
-        """Render triangles at skinning matrices S0 (B,4,4) into an ROI target -> _Target (zl, colour)."""
+    def _render_static(self, S0, faces_sel, key, view, roi, batch_key=None, zl_only=False):
+        """Render triangles at skinning matrices S0 (B,4,4) into an ROI target -> _Target (zl, colour; zl
+        alone with ``zl_only``, the ``zl`` shader). ``key`` names the target (and the triangles' batch
+        unless ``batch_key`` does)."""
         import gpu
 
         x0, y0, x1, y1 = roi
         w, h = x1 - x0, y1 - y0
-        t = self._target(("static", key, view), w, h, n_color=2)
+        t = self._target(("static", key, view, zl_only), w, h, n_color=1 if zl_only else 2)
         data = self._data_texture(S0[None], np.zeros((1, len(self.cameras), 2)),
                                   np.tile([0.0, 0.0, w, h], (1, len(self.cameras), 1)))
-        sh = gpu_shaders.get("static" + self._variant)
+        sh = gpu_shaders.get(("zl" if zl_only else "static") + self._variant)
         vp = view_projection(self.cameras[view], self.near, self.far, roi=roi)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, w, h)
@@ -757,7 +760,8 @@ class GPUPartRenderer:
             gpu.state.depth_test_set("LESS")
             gpu.state.depth_mask_set(True)
             if len(faces_sel):
-                self._draw(sh, self._batch(view, key, faces_sel), data, vp, (w, h), (w, h), view, 1)
+                self._draw(sh, self._batch(view, key if batch_key is None else batch_key, faces_sel), data, vp,
+                           (w, h), (w, h), view, 1, occluder=zl_only)
             gpu.state.depth_test_set("NONE")
         return t
 
@@ -809,20 +813,20 @@ class GPUPartRenderer:
         return np.where(tot > 0, vis / np.maximum(tot, 1), 0.0)
 
     # ------------------------------------------------------------------ part search
-    def begin_part(self, search_bones, pose, mask_parts=None, root_offset=None, roi=None) -> None:
-        """Render the static body once per view; see ``PartRenderer.begin_part``."""
-        import gpu
-
-        if self._frame is None:
-            raise MocapError("set_frame() must be called before begin_part()")
+    def _selection(self, search_bones, mask_parts):
+        """What a part search draws, from its bones and scored parts alone (cached: the same for every
+        frame and pose): ``moving`` (B,) bool bones; ``mov_faces`` / ``stat_faces`` the moving and
+        static triangles; ``mov_sc`` / ``mov_occ`` the moving ones scored (the mask) and occluding; ``mv``
+        the scored vertices; ``boxes`` (nb, 4, 8) and ``used`` (nb,) the bone boxes of the hypotheses'
+        windows; ``mask_bits``; and the batch cache keys."""
+        key = (search_bones, mask_parts)
+        sel = self._sel_cache.get(key)
+        if sel is not None:
+            return sel
         rig = self.rig
-        pose = np.asarray(pose, dtype=np.float64)
-        search_bones = [int(b) for b in search_bones]
-        moving = subtree(rig.bone_parents, search_bones)
+        moving = subtree(rig.bone_parents, list(search_bones))
         corner_moving = np.any(moving[self._bidx.astype(np.int64)] & (self._bw > 0), axis=1)
         face_moving = np.any(corner_moving[self.faces], axis=1)
-        if mask_parts is None:
-            mask_parts = sorted({PARTS.index(rig.bone_parts.get(rig.bone_names[b], "torso")) for b in search_bones})
         in_mask = np.isin(self.face_label, list(mask_parts))
         fine = self.face_lod == 0
         if np.any(~fine):  # scored parts at image detail, moving occluders (children) coarse
@@ -832,7 +836,6 @@ class GPUPartRenderer:
         mov_faces = np.flatnonzero(face_moving & use)
         stat_faces = np.flatnonzero(~face_moving & fine)
         mask_bits = int(sum(1 << (int(p) + 1) for p in set(mask_parts)))
-        S0 = skinning_matrices(rig, pose, root_offset)
         # bone boxes for per-hypothesis windows: rest-space AABB of the scored corners each bone drives
         # (with rigid skinning the vertices' dominant bones only: the shader moves a vertex by that bone
         # alone; with linear blending every weighted bone: a blended vertex lies in the hull of its
@@ -848,18 +851,40 @@ class GPUPartRenderer:
             X = rig.verts[mv[own]]
             boxes[i, :3] = np.array(np.meshgrid(*zip(X.min(0), X.max(0)), indexing="ij")).reshape(3, -1)
         boxes[:, 3] = 1.0
+        # scored moving triangles and moving occluders (drawn first, depth only, cheap fragments)
+        mov_sc, mov_occ = mov_faces[in_mask[mov_faces]], mov_faces[~in_mask[mov_faces]]
+        sel = self._sel_cache[key] = dict(
+            moving=moving, mov_faces=mov_faces, stat_faces=stat_faces, mask_bits=mask_bits, mv=mv, used=used,
+            boxes=boxes, mov_sc=mov_sc, mov_occ=mov_occ, sc_key=hash(mov_sc.tobytes()),
+            occ_key=hash(mov_occ.tobytes()), stat_key=("static", hash(stat_faces.tobytes())))
+        return sel
+
+    def begin_part(self, search_bones, pose, mask_parts=None, root_offset=None, roi=None) -> None:
+        """Render the static body once per view; see ``PartRenderer.begin_part``."""
+        import gpu
+
+        if self._frame is None:
+            raise MocapError("set_frame() must be called before begin_part()")
+        rig = self.rig
+        pose = np.asarray(pose, dtype=np.float64)
+        search_bones = [int(b) for b in search_bones]
+        if mask_parts is None:
+            mask_parts = sorted({PARTS.index(rig.bone_parts.get(rig.bone_names[b], "torso")) for b in search_bones})
+        sel = self._selection(tuple(search_bones), tuple(sorted({int(p) for p in mask_parts})))
+        moving, mov_faces, stat_faces, mv = sel["moving"], sel["mov_faces"], sel["stat_faces"], sel["mv"]
+        mov_sc, mov_occ, mask_bits, boxes, used = sel["mov_sc"], sel["mov_occ"], sel["mask_bits"], sel["boxes"], sel["used"]
+        S0 = skinning_matrices(rig, pose, root_offset)
         # reachable sphere around the first search bone's head
         G = S0 @ np.concatenate([np.c_[rig.bone_heads, np.ones(rig.n_bones)][:, :, None]], axis=0)
         centre = G[search_bones[0], :3, 0]
         posed = skin(rig, pose, rigid=self.rigid, ids=mv, S=S0)   # the scored vertices only
         radius = 1.05 * np.max(np.linalg.norm(posed - centre, axis=1)) + 0.02 if len(mv) else 0.0
-        # scored moving triangles and moving occluders (drawn first, depth only, cheap fragments)
-        mov_sc, mov_occ = mov_faces[in_mask[mov_faces]], mov_faces[~in_mask[mov_faces]]
         views = []
         for v, cam in enumerate(self.cameras):
             r = roi.get(cam.name) if roi else None
             r = self._sphere_roi(cam, centre, radius) if r is None else tuple(int(x) for x in r)
-            t = self._render_static(S0, stat_faces, ("static", id(self)), v, r)
+            t = self._render_static(S0, stat_faces, ("static", id(self)), v, r, batch_key=sel["stat_key"],
+                                    zl_only=True)
             x0, y0, x1, y1 = r
             real = self._frame[v][y0:y1, x0:x1][::-1].astype(np.float32) / 255.0
             if self.anchor_detail and self._frame_hp is None:   # once per frame, for the detail term
@@ -872,12 +897,8 @@ class GPUPartRenderer:
                   if self._background is not None else self._no_bg)
             views.append(dict(roi=r, static=t, zl=t.color[0], real=float_texture(real4), bg=bg,
                               vp_gpu=matrix_to_gpu(view_projection(cam, self.near, self.far, roi=r)),
-                              batch=self._compact_batch(v, hash(mov_sc.tobytes()), mov_sc),
-                              occ=(self._occluder_batch(hash(mov_occ.tobytes()), mov_occ)
-                                   if len(mov_occ) else None)))
-        # the static batch key is per renderer; drop it so the next part re-creates its IBO
-        for v in range(len(self.cameras)):
-            self._ibo_cache.pop((v, ("static", id(self))), None)
+                              batch=self._compact_batch(v, sel["sc_key"], mov_sc),
+                              occ=(self._occluder_batch(sel["occ_key"], mov_occ) if len(mov_occ) else None)))
         skin_plan = SkinningPlan(rig, pose, moving, root_offset, G0=forward_kinematics(rig, pose, root_offset),
                                  inv_rest=self._inv_rest, rest=self._rest)
         self._part = dict(pose=pose, moving=moving, skin=skin_plan, mask_bits=mask_bits, boxes=boxes, box_bones=used,

@@ -122,7 +122,9 @@ def _occluder_info(rigid=False):
 
 
 def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0, cross=0.0):
-    """``mode``: 'static' (z/label + colour outputs) or 'crit' (per-pixel criterion terms);
+    """``mode``: 'static' (z/label + colour outputs), 'zl' (z/label only: a part search's static body,
+    no texture work and no discard, so llvmpipe tests depth before shading) or 'crit' (per-pixel
+    criterion terms);
     ``rigid``: skin by the first (dominant) bone only; ``anchor`` ('crit' only): also compare with the
     anchor texture (``uvt2``; a variant, so the criterion without it pays nothing for it); ``region``
     ('crit' only): the region term's weight, compiled in (0 = no region term); ``detail`` (with
@@ -136,8 +138,9 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0, cross=
         f"{f'_region{int(round(region * 1e6))}' if region else ''}"
         f"{f'_detail{int(round(detail * 1e6))}' if detail else ''}"
         f"{f'_cross{int(round(cross * 1e6))}' if cross else ''}_iface")
-    iface.smooth("VEC2", "v_uvt")
-    iface.smooth("VEC3", "v_fcol")
+    if mode != "zl":
+        iface.smooth("VEC2", "v_uvt")
+        iface.smooth("VEC3", "v_fcol")
     if anchor:
         iface.smooth("VEC2", "v_uvt2")
         iface.smooth("VEC3", "v_fcol2")
@@ -163,7 +166,10 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0, cross=
         info.define("CROSS_W", f"{float(cross):.6f}")
         info.vertex_in(8, "VEC2", "uvt3")
     info.vertex_out(iface)
-    info.sampler(1, "FLOAT_2D", "atlas")
+    if mode == "zl":
+        info.define("ZL_ONLY")
+    else:
+        info.sampler(1, "FLOAT_2D", "atlas")
     if mode == "crit":
         info.sampler(2, "FLOAT_2D", "static_zl")
         info.sampler(3, "FLOAT_2D", "real")
@@ -187,12 +193,16 @@ def _puppet_info(mode, rigid=False, anchor=False, region=0.0, detail=0.0, cross=
                 info.define("ANCHOR_DETAIL", f"{float(detail):.6f}")
                 info.define("DETAIL_GAIN", f"{float(DETAIL_GAIN):.6f}")
         info.fragment_out(0, "VEC4", "out_terms")
+    elif mode == "zl":
+        info.fragment_out(0, "VEC4", "out_zl")
     else:
         info.fragment_out(0, "VEC4", "out_zl")
         info.fragment_out(1, "VEC4", "out_color")
     info.vertex_source(_VERT_COMMON + _VERT_HEAD + _VERT_PLACE + """
+#ifndef ZL_ONLY
   v_uvt = uvt;
   v_fcol = fcol;
+#endif
 #ifdef ANCHOR
   v_uvt2 = uvt2;
   v_fcol2 = fcol2;
@@ -252,6 +262,13 @@ void main()
     }
   }
   out_terms = vec4(e * vis, vis, m, 0.0);
+}
+"""
+    elif mode == "zl":
+        frag = """
+void main()
+{
+  out_zl = vec4(v_z, v_label, 0.0, 1.0);
 }
 """
     else:
@@ -338,6 +355,7 @@ DETAIL_GAIN = 2.0
 
 _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_info("crit"),
              "static_rigid": lambda: _puppet_info("static", True), "crit_rigid": lambda: _puppet_info("crit", True),
+             "zl": lambda: _puppet_info("zl"), "zl_rigid": lambda: _puppet_info("zl", True),
              "crit_anchor": lambda: _puppet_info("crit", anchor=True),
              "crit_rigid_anchor": lambda: _puppet_info("crit", True, anchor=True),
              "occ": lambda: _occluder_info(), "occ_rigid": lambda: _occluder_info(True),

@@ -691,3 +691,26 @@ def test_tile_sums_match_the_per_axis_float64_sums_bit_for_bit():
         assert np.array_equal(got, ref)
         tot = img[..., :3].astype(np.float64).reshape(nrows, th, ncols, tw, 3).sum(axis=(1, 3)).reshape(-1, 3)
         assert np.allclose(got, tot, rtol=1e-12)
+
+
+def test_part_search_static_depth_equals_the_full_shader_s(rig):
+    """``begin_part`` draws the static body with the depth/label-only shader (no texture sampling, no
+    discard); its z and labels are exactly those of the full static shader on the same triangles."""
+    from mocap_addon.skeleton import skinning_matrices
+
+    r, cams, rng, pose, _, frame, _ = _set_a_scene(rig, 5)
+    r.set_frame(frame)
+    pose = _arm_forward(rig, pose, "L")
+    ua = rig.role_bones("upper_arm_l")
+    r.begin_part(ua, pose)
+    sel = r._selection(tuple(ua), (PARTS.index("upper_arm_l"),))
+    S0 = skinning_matrices(rig, pose)
+    for v in range(len(cams)):
+        roi = r._part["views"][v]["roi"]
+        w, h = roi[2] - roi[0], roi[3] - roi[1]
+        zl = r._part["views"][v]["zl"]
+        got = np.array(zl.read().to_list(), np.float32).reshape(h, w, 4)   # (np.array(Buffer) misreads it)
+        full = r._render_static(S0, sel["stat_faces"], "check", v, roi).read(0)
+        assert np.count_nonzero(full[..., 1] > 0) > 100   # the static body covers part of the ROI
+        assert np.array_equal(got[..., :2], full[..., :2])
+    r.end_part()
