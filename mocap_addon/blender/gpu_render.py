@@ -790,7 +790,7 @@ class GPUPartRenderer:
         S0 = skinning_matrices(self.rig, pose, root_offset)
         out = []
         for v, cam in enumerate(self.cameras):
-            t = self._render_static(S0, self._fine, "all", v, (0, 0) + tuple(cam.size))
+            t = self._render_static(S0, self._fine, "all", v, (0, 0) + tuple(cam.size), zl_only=True)
             z = t.read(0)[::-1, :, 0]
             out.append(np.where(z >= EMPTY_Z * 0.5, np.inf, z).astype(np.float32))
         return out
