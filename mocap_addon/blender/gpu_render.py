@@ -872,7 +872,8 @@ class GPUPartRenderer:
             mask_parts = sorted({PARTS.index(rig.bone_parts.get(rig.bone_names[b], "torso")) for b in search_bones})
         sel = self._selection(tuple(search_bones), tuple(sorted({int(p) for p in mask_parts})))
         moving, mov_faces, stat_faces, mv = sel["moving"], sel["mov_faces"], sel["stat_faces"], sel["mv"]
-        mov_sc, mov_occ, mask_bits, boxes, used = sel["mov_sc"], sel["mov_occ"], sel["mask_bits"], sel["boxes"], sel["used"]
+        mov_sc, mov_occ, mask_bits = sel["mov_sc"], sel["mov_occ"], sel["mask_bits"]
+        boxes, used = sel["boxes"], sel["used"]
         S0 = skinning_matrices(rig, pose, root_offset)
         # reachable sphere around the first search bone's head
         G = S0 @ np.concatenate([np.c_[rig.bone_heads, np.ones(rig.n_bones)][:, :, None]], axis=0)
