@@ -11,8 +11,10 @@ How one part search runs (``begin_part`` then many ``evaluate`` calls):
   (row = hypothesis) and the part is drawn instanced, ``gl_InstanceID`` = hypothesis. Rigid
   skinning by the dominant bone (the thesis) or linear blend (``rigid=False``).
 * ``begin_part`` renders the static rest of the body (every triangle not touched by a moving bone)
-  once per view into depth/label and colour textures over the part's region of interest (the image
-  box of the sphere the part can reach).
+  once per view into a depth/label texture over the part's region of interest (the image box of the
+  sphere the part can reach), with a shader that writes nothing else (``gpu_shaders`` mode 'zl').
+  Which triangles move, score and occlude depends on the searched bones and scored parts alone and
+  is kept per pair (``_selection``).
 * ``evaluate`` renders only the moving triangles, each hypothesis and view into its own tile of one
   framebuffer, tight around that hypothesis' projected bone boxes. The fragment shader compares its
   depth with the static depth texture (exact occlusion by the rest of the body; the part's own
