@@ -364,10 +364,9 @@ _BUILDERS = {"static": lambda: _puppet_info("static"), "crit": lambda: _puppet_i
 
 def get(name, region=0.0, detail=0.0, cross=0.0):
     """The cached ``GPUShader`` ``name`` ('static', 'zl', 'crit', 'occ', '..._rigid', 'crit..._anchor', 'reduce',
-    'flat'),
-    created on first use; ``region`` > 0 (a 'crit' shader): the variant with that region-term weight
-    compiled in, ``detail`` > 0 (a 'crit..._anchor' shader) the same for the anchor's detail term,
-    ``cross`` > 0 (a 'crit' shader) for the cross-view term (one shader per weights in use)."""
+    'flat'), created on first use; ``region`` > 0 (a 'crit' shader): the variant with that region-term
+    weight compiled in, ``detail`` > 0 (a 'crit..._anchor' shader) the same for the anchor's detail
+    term, ``cross`` > 0 (a 'crit' shader) for the cross-view term (one shader per weights in use)."""
     import gpu
 
     region, detail, cross = float(region), float(detail), float(cross)
