@@ -569,8 +569,11 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         focal_info[v.name] = {"focal_px": float(K[j, 0, 0]), "rel_std": rel, "poorly_determined": poor,
                               "prior_px": None if not np.isfinite(prior[j]) else float(prior[j])}
         if poor:
-            msg = (f"view {v.name}: the focal length is poorly determined ({K[j, 0, 0]:.0f} px, relative "
-                   f"uncertainty {rel:.0%}); long lenses need a known focal length (focal_px or focal_mm)")
+            fov = float(np.degrees(2 * np.arctan(v.size[0] / 2 / K[j, 0, 0])))
+            msg = (f"view {v.name}: the focal length is poorly determined ({K[j, 0, 0]:.0f} px, {fov:.0f} deg "
+                   f"wide, relative uncertainty {rel:.0%}); give it (focal_px, or focal_mm with sensor_width_mm) "
+                   f"if you know it: a long lens, or few landmarks shared with other views ({int(mask[j].sum())} "
+                   f"here), leaves it to the clicks' noise")
             warn.append(msg)
             warnings.warn(msg, MocapWarning, stacklevel=2)
     view_err = {v.name: float(rn[j, mask[j]].mean()) for j, v in enumerate(views)}
