@@ -330,8 +330,8 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     V, N = len(views), len(L)
     pix = np.zeros((V, N, 2))
     mask = np.zeros((V, N), bool)
-    for j, v in enumerate(views):
-        names, px = v.names_pixels()
+    parsed = [v.names_pixels() for v in views]   # (names, (n, 2) pixels) per view
+    for j, (names, px) in enumerate(parsed):
         for n, p in zip(names, px):
             if n in lidx:
                 pix[j, lidx[n]] = p
@@ -494,8 +494,9 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         if shape_prior_m and setup == 3 and "shape_prior" not in kw and weak:
             # head/trunk landmarks marked in one view only join the adjustment at their prior position:
             # one ray and the prior pin such a point, and its pixel then helps pin its camera
+            marked = {n for names, _ in parsed for n in names}
             extra = [n for n in SHAPE_PRIOR_LANDMARKS if n in model_points and n not in lidx
-                     and any(n in v.names_pixels()[0] for v in views)] if SINGLE_VIEW_IN_BUNDLE else []
+                     and n in marked] if SINGLE_VIEW_IN_BUNDLE else []
             Gx = G.mean(0) + (np.array([np.asarray(model_points[n], float) for n in extra]).reshape(-1, 3)
                               - G.mean(0)) * scale0
             prior_pts, prior_x = _shape_prior(P, G0, L, Gx)
@@ -512,8 +513,8 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
                 extra = []
         if extra:
             pix_x, mask_x = np.zeros((V, len(extra), 2)), np.zeros((V, len(extra)), bool)
-            for j, v in enumerate(views):
-                for n, p in zip(*v.names_pixels()):
+            for j, (names, px) in enumerate(parsed):
+                for n, p in zip(names, px):
                     if n in extra:
                         pix_x[j, extra.index(n)], mask_x[j, extra.index(n)] = p, True
             R, t, K, Px, binfo = bundle_adjust(R, t, K, np.concatenate([P, prior_x]), np.concatenate([pix, pix_x], 1),
