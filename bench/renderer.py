@@ -17,6 +17,9 @@ Printed, all measured in this run on the same machine and GPU:
 * single: ``GPUPartRenderer.evaluate`` one hypothesis per call (static body once per part, only
   the moving part rendered in a tight tile, GPU reduction, tiny read-back);
 * batched: ``evaluate`` of ``--batch`` hypotheses per call (one pass);
+* the same two with each pass's tiles shared between ``--workers`` processes (``gpu_parallel``: this
+  one and worker processes, each with its own GPU context; on llvmpipe each rasterises on its own
+  core), after checking that their sums equal the one-process sums;
 
 as evaluations per second and as ratios to the thesis-faithful path, plus the thesis's published
 180/s (GeForce 6600) for reference. Runs unchanged on an NVIDIA EGL machine. On llvmpipe the
@@ -38,16 +41,31 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 THESIS_EVALS_PER_S = 180.0
 
 
-def _rate(fn, n_per_call, seconds):
-    """(evaluations per wall second, CPU milliseconds per evaluation summed over all threads)."""
+def _cpu_s(pids=()):
+    """CPU seconds of this process (all threads) plus those of processes ``pids`` (Linux /proc; others
+    count 0 where it is missing)."""
+    total = time.process_time()
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
+        except (OSError, ValueError, IndexError):
+            pass
+    return total
+
+
+def _rate(fn, n_per_call, seconds, pids=()):
+    """(evaluations per wall second, CPU milliseconds per evaluation summed over all threads of this
+    process and of processes ``pids``)."""
     fn()  # warm-up (shader compile, allocations)
-    n, t0, c0 = 0, time.perf_counter(), time.process_time()
+    n, t0, c0 = 0, time.perf_counter(), _cpu_s(pids)
     while True:
         fn()
         n += n_per_call
         dt = time.perf_counter() - t0
         if dt >= seconds:
-            return n / dt, 1000.0 * (time.process_time() - c0) / n
+            return n / dt, 1000.0 * (_cpu_s(pids) - c0) / n
 
 
 def main(argv=None):
@@ -65,6 +83,8 @@ def main(argv=None):
     ap.add_argument("--edges", type=float, default=0.0,
                     help="the edge term at this weight (GPUPartRenderer.set_edges; 0 = off): it reads every pass back")
     ap.add_argument("--occluder-cell", type=float, default=0.0, help="moving occluders' LOD cell (m); 0 = image LOD")
+    ap.add_argument("--workers", type=int, default=0,
+                    help="processes sharing each pass's tiles for the parallel rows (0 = one per CPU core; 1 = skip them)")
     ap.add_argument("--occluder-px", type=float, default=None,
                     help="moving occluders simplified to this RMS deviation in pixels (overrides --occluder-cell)")
     args = ap.parse_args(argv)
@@ -94,8 +114,9 @@ def main(argv=None):
     true[fa[0]] = axis_angle([1, 0, 0], np.radians(30))
 
     t0 = time.perf_counter()
-    r = GPUPartRenderer(rig, cams, rigid=skinning == "rigid", lod_cell=args.lod_cell, lod_px=args.lod_px,
-                        occluder_cell=args.occluder_cell, occluder_px=args.occluder_px)
+    opts = dict(rigid=skinning == "rigid", lod_cell=args.lod_cell, lod_px=args.lod_px,
+                occluder_cell=args.occluder_cell, occluder_px=args.occluder_px)
+    r = GPUPartRenderer(rig, cams, **opts)
     r.set_edges(args.edges)
     if args.cycles:
         import tempfile
@@ -136,6 +157,7 @@ def main(argv=None):
     faithful = _rate(lambda: r.evaluate_faithful(nxt(1), mask), 1, args.seconds)
     single = _rate(lambda: r.evaluate(nxt(1)), 1, args.seconds)
     batched = _rate(lambda: r.evaluate(nxt(args.batch)), args.batch, args.seconds)
+    par = _parallel(args, rig, cams, opts, r, pose, ua, f1, P, nxt)
     # cost model: seconds per pass vs hypotheses per pass -> fixed cost per pass + cost per hypothesis
     ks = np.array([1, 4, 16, 64])
     per_pass = np.array([1.0 / _rate(lambda k=k: r.evaluate(nxt(k)), 1, args.seconds / 4)[0] for k in ks])
@@ -162,22 +184,65 @@ def main(argv=None):
           f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', '(unset)')} (init_gpu's default 0: llvmpipe "
           f"rasterises on this thread; run with LP_NUM_THREADS=2 for rasteriser threads)")
     print(f"{'path':<36}{'eval/s':>10}{'x faithful':>12}{'CPU ms/eval':>13}")
-    for name, (v, c) in (("thesis-faithful (full frame, CPU E)", faithful),
-                         ("single (part only, GPU reduce)", single),
-                         (f"batched ({args.batch} per pass)", batched)):
+    rows = [("thesis-faithful (full frame, CPU E)", faithful), ("single (part only, GPU reduce)", single),
+            (f"batched ({args.batch} per pass)", batched)]
+    if par is not None and not par["error"]:
+        rows += [(f"single, {par['n']} processes", par["single"]),
+                 (f"batched, {par['n']} processes", par["batched"])]
+    for name, (v, c) in rows:
         print(f"{name:<36}{v:>10.1f}{v / faithful[0]:>12.1f}{c:>13.3f}")
     print(f"thesis (GeForce 6600, published)    {THESIS_EVALS_PER_S:>10.1f}{THESIS_EVALS_PER_S / faithful[0]:>12.1f}")
-    print("(CPU ms/eval: process CPU time of all threads, llvmpipe's included, per evaluation — the cost "
-          "without other load; eval/s is wall clock on this machine as loaded)")
+    print("(CPU ms/eval: process CPU time of all threads, llvmpipe's included, and of the worker processes in "
+          "the parallel rows, per evaluation — the cost without other load; eval/s is wall clock on this "
+          "machine as loaded)")
     print(f"cost model (passes of {', '.join(map(str, ks))} hypotheses: "
           f"{', '.join(f'{1000 * t:.2f}' for t in per_pass)} ms): {1000 * fixed:.2f} ms fixed per pass + "
           f"{1000 * slope:.3f} ms per hypothesis")
-    print(f"goals on 2-core llvmpipe: batched >= 2000/s ({'met' if batched[0] >= 2000 else 'NOT met'}), "
-          f"single >= 600/s ({'met' if single[0] >= 600 else 'NOT met'})")
+    if par is not None:
+        print(f"{par['n']} processes (gpu_parallel, each pass's tiles shared, final shares "
+              f"{', '.join(f'{w:.2f}' for w in par['widths'])}): the per-view sums of {par['checked']} hypotheses "
+              f"{'identical to' if par['same'] else 'DIFFERENT from'} one process's")
+        if par["error"]:
+            print(f"parallel rows skipped: {par['error']}")
+    best_b = max(batched[0], par["batched"][0] if par and not par["error"] else 0.0)
+    best_s = max(single[0], par["single"][0] if par and not par["error"] else 0.0)
+    print(f"goals on 2-core llvmpipe: batched >= 2000/s ({'met' if best_b >= 2000 else 'NOT met'}: one process "
+          f"{batched[0]:.1f}" + (f", {par['n']} processes {par['batched'][0]:.1f}" if par and not par["error"] else "")
+          + f"), single >= 600/s ({'met' if best_s >= 600 else 'NOT met'})")
     print(f"fast vs faithful on 16 hypotheses: max |error diff| {agree:.3f} (0..255 units), max relative "
           f"difference of visible pixel counts {100 * px:.1f} % (coarse moving occluders, tile-position "
           f"edge pixels)")
     return 0
+
+
+def _parallel(args, rig, cams, opts, r, pose, ua, frame, P, nxt):
+    """The single and batched rates with each pass shared between ``--workers`` processes (None when
+    that is one process), after comparing their sums with the one-process renderer ``r``'s."""
+    from mocap_addon.blender.gpu_parallel import ParallelPartRenderer, auto_workers
+    from mocap_addon.errors import MocapError
+
+    n = auto_workers() if args.workers <= 0 else args.workers
+    if n <= 1:
+        return None
+    try:
+        pr = ParallelPartRenderer(rig, cams, workers=n, **opts)
+    except MocapError as e:
+        return dict(n=n, error=str(e), widths=[], checked=0, same=False)
+    try:
+        pr.min_parallel = 1   # every pass shared, the single one too
+        pr.set_edges(args.edges)
+        pr.set_textures(r.textures)
+        pr.set_frame(frame)
+        pr.begin_part(ua, pose)
+        Q = P[:args.batch]
+        same = all(np.array_equal(pr.view_sums(q), r.view_sums(q)) for q in (Q, Q[:1], Q[1:5]))
+        pids = [w.proc.pid for w in pr._workers]
+        single = _rate(lambda: pr.evaluate(nxt(1)), 1, args.seconds, pids)
+        batched = _rate(lambda: pr.evaluate(nxt(args.batch)), args.batch, args.seconds, pids)
+        return dict(n=n, error="", widths=list(pr.widths), checked=len(Q) + 5, same=same, single=single,
+                    batched=batched)
+    finally:
+        pr.close()
 
 
 if __name__ == "__main__":

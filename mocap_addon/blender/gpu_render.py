@@ -51,6 +51,9 @@ BLOCK = 16
 PAD = 2
 EDGE_SIGMA_PX = 0.8
 """Gaussian smoothing (pixels) of the grey frame before its gradient is taken for the edge term."""
+EDGE_MARGIN_PX = 8
+"""Rows of margin read around the drawn views' tile rows for the edge term (``_edge_sums``: its outline
+smoothing and erosion reach 6 px), so their rows see what a pass over every view sees."""
 DIRECT_READ_PX = 256 * 256
 """Passes up to this many framebuffer pixels are read back whole and summed on the CPU (no GPU
 reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
@@ -199,8 +202,9 @@ class _Target:
         self.buf = gpu.types.Buffer("FLOAT", self.w * self.h * 4)
         self._bufs = {}
 
-    def read(self, slot=0, w=None, h=None) -> np.ndarray:
-        """(h, w, 4) float32 of the bottom-left ``w x h`` of colour slot ``slot`` (GL rows: 0 = bottom)."""
+    def read(self, slot=0, w=None, h=None, y=0) -> np.ndarray:
+        """(h, w, 4) float32 of colour slot ``slot``'s ``w x h`` pixels from the left edge, GL row ``y`` up
+        (GL rows: 0 = bottom)."""
         import gpu
 
         w = self.w if w is None else int(w)
@@ -213,7 +217,7 @@ class _Target:
                     self._bufs.clear()
                 buf = self._bufs[(w, h)] = gpu.types.Buffer("FLOAT", w * h * 4)
         with self.fb.bind():
-            self.fb.read_color(0, 0, w, h, 4, slot, "FLOAT", data=buf)
+            self.fb.read_color(0, int(y), w, h, 4, slot, "FLOAT", data=buf)
         return np.array(buf).reshape(h, w, 4)
 
 
@@ -553,10 +557,11 @@ class GPUPartRenderer:
             self._frame_grad = (np.concatenate(gx), np.concatenate(gy), off)
         return self._frame_grad
 
-    def _edge_sums(self, img, K, nV, tw, th, ncols, shifts):
+    def _edge_sums(self, img, K, nV, tw, th, ncols, shifts, y0=0):
         """Edge term sums of one pass: (K, nV) sum of |grad I . n| over the outline pixels, and their count.
 
-        ``img`` (FH, FW, 4) the pass read back (GL rows); channel 1 = visible part pixel, 2 = part
+        ``img`` (h, FW, 4) the pass read back from GL row ``y0`` up (the whole pass, or the rows of the
+        views drawn with :data:`EDGE_MARGIN_PX` rows of margin); channel 1 = visible part pixel, 2 = part
         projection. Tile ``v K + k`` holds hypothesis ``k`` in view ``v``; all views' outline pixels are
         gathered and summed at once (per tile in framebuffer row order)."""
         import cv2
@@ -565,17 +570,18 @@ class GPUPartRenderer:
         m = (img[..., 2] > 0.5).astype(np.float32)
         # covered = the pixel and its 4 neighbours in the projection (tiles keep an empty margin)
         cover = cv2.erode(m, _CROSS, borderType=cv2.BORDER_REPLICATE) > 0.5
-        ys, xs = np.divmod(np.flatnonzero(vis & ~cover), img.shape[1])   # row-major, as np.nonzero
+        yl, xs = np.divmod(np.flatnonzero(vis & ~cover), img.shape[1])   # row-major, as np.nonzero
+        ys = yl + y0   # framebuffer rows
         n = K * nV
         tile = (ys // th) * ncols + xs // tw
         if len(tile) and tile.max() >= n:   # nothing is drawn outside the K nV tiles; be safe
             keep = tile < n
-            ys, xs, tile = ys[keep], xs[keep], tile[keep]
+            yl, ys, xs, tile = yl[keep], ys[keep], xs[keep], tile[keep]
         if len(ys) == 0:
             return np.zeros((K, nV)), np.zeros((K, nV))
         ms = cv2.GaussianBlur(m, (0, 0), 1.0)
-        nx = cv2.Sobel(ms, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]
-        ny = -cv2.Sobel(ms, cv2.CV_32F, 0, 1, ksize=3)[ys, xs]   # GL rows go up, image rows down
+        nx = cv2.Sobel(ms, cv2.CV_32F, 1, 0, ksize=3)[yl, xs]
+        ny = -cv2.Sobel(ms, cv2.CV_32F, 0, 1, ksize=3)[yl, xs]   # GL rows go up, image rows down
         nn = np.hypot(nx, ny) + 1e-6
         P = self._part
         roi, size = P["roi_px"], self._img_size   # (nV, 4) x0, y0, x1, y1; (nV, 2) W, H
@@ -950,13 +956,31 @@ class GPUPartRenderer:
 
     def evaluate(self, poses) -> EvalResult:
         """Criterion of ``K`` hypotheses ((K, B, 3, 3) or (B, 3, 3)); one GPU pass per ``max_batch``."""
+        return self.combine_sums(self.view_sums(poses))
+
+    def view_sums(self, poses, share=(0.0, 1.0)) -> np.ndarray:
+        """The criterion's per-view sums of ``K`` hypotheses: (K, nV, 3) error sum, visible and unoccluded
+        pixel counts; with the edge term on (K, nV, 5), its outline sums and counts too.
+
+        ``share`` (f0, f1), 0 <= f0 <= f1 <= 1: draw only that fraction of each pass's tiles (hypothesis
+        ``k`` in view ``v`` is tile ``v K + k``; tiles ``round(f0 n)`` to ``round(f1 n)`` of the ``n``); the
+        other tiles' sums are 0. Every pass is laid out over all its tiles whichever are drawn, so a
+        tile's sums are those of a pass drawing all of them (bit for bit without the edge term; with
+        it, unless its outline smoothing reaches an undrawn tile within a few pixels), and the shares
+        of processes that split ``(0, 1)`` add up to the whole (:mod:`gpu_parallel`)."""
         if self._part is None:
             raise MocapError("begin_part() must be called before evaluate()")
+        f0, f1 = (float(x) for x in share)
+        if not 0.0 <= f0 <= f1 <= 1.0:
+            raise MocapError(f"share must be 0 <= f0 <= f1 <= 1, not {share}")
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim == 3:
             poses = poses[None]
-        parts = [self._evaluate(poses[i:i + self.max_batch]) for i in range(0, len(poses), self.max_batch)]
-        sums = np.concatenate(parts, axis=0)  # (K, nV, 3), with the edge term (K, nV, 5)
+        parts = [self._evaluate(poses[i:i + self.max_batch], f0, f1) for i in range(0, len(poses), self.max_batch)]
+        return np.concatenate(parts, axis=0)
+
+    def combine_sums(self, sums) -> EvalResult:
+        """:class:`EvalResult` of every view's per-view sums ((K, nV, 3) or (K, nV, 5), :meth:`view_sums`)."""
         res = combine(sums[..., 0], sums[..., 1], sums[..., 2], self.penalty)
         if self.edge_weight > 0:
             n = sums[..., 4].sum(axis=1)
@@ -964,7 +988,8 @@ class GPUPartRenderer:
             res.E = res.E - self.edge_weight * edge
         return res
 
-    def _evaluate(self, poses):
+    def _evaluate(self, poses, f0=0.0, f1=1.0):
+        """Per-view sums (K, nV, 3 or 5) of one pass, drawing tiles ``round(f0 n)`` to ``round(f1 n)``."""
         import gpu
 
         P = self._part
@@ -998,59 +1023,82 @@ class GPUPartRenderer:
         rects = np.where(empty, 0.0, np.concatenate([lo, hi], axis=2))   # (K, nV, 4)
         # the scored window sits at the tile's origin: the moving occluders are clipped to it (their
         # fragments elsewhere in the tile cannot cover a scored one)
-        data = self._data_texture(S, shifts, rects, origin + size)
+        data = None   # the data texture of every hypothesis, made when a view draws them all
         t = self._pass_target("tiles", FW, FH)
         sh = gpu_shaders.get("crit" + self._variant + ("_anchor" if self.anchor is not None else ""),
                              region=self.region_weight, detail=self.anchor_detail if self.anchor is not None else 0.0,
                              cross=self.cross_weight)
+        # the drawn tiles a .. b and the tile rows r0 .. r1 holding them (all when every tile is drawn):
+        # only those rows are cleared, reduced and read back (framebuffer rows ya .. yb; with the edge
+        # term a margin for its smoothing, cleared too, so the rows of undrawn tiles read as empty)
+        a, b = int(round(f0 * n_tiles)), int(round(f1 * n_tiles))
+        out = np.zeros((n_tiles, 3))
+        if b <= a:
+            out = out.reshape(nV, K, 3).transpose(1, 0, 2)
+            return np.concatenate([out, np.zeros((K, nV, 2))], axis=2) if self.edge_weight > 0 else out
+        r0, r1 = a // ncols, -(-b // ncols)
+        margin = EDGE_MARGIN_PX if self.edge_weight > 0 else 0
+        ya, yb = max(0, r0 * th - margin), min(FH, r1 * th + margin)
         with t.fb.bind():
             gpu.state.viewport_set(0, 0, FW, FH)
+            if (ya, yb) != (0, FH):
+                gpu.state.scissor_set(0, ya, FW, yb - ya)
+                gpu.state.scissor_test_set(True)
             t.fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            gpu.state.scissor_test_set(False)
             gpu.state.depth_test_set("LESS")
             gpu.state.depth_mask_set(True)
             for v in range(nV):
+                ka, kb = min(max(a - v * K, 0), K), min(max(b - v * K, 0), K)   # this view's drawn hypotheses
+                if kb <= ka:
+                    continue
+                if (ka, kb) == (0, K):
+                    dv = data = self._data_texture(S, shifts, rects, origin + size) if data is None else data
+                else:
+                    dv = self._data_texture(S[ka:kb], shifts[ka:kb], rects[ka:kb], (origin + size)[ka:kb])
                 V = P["views"][v]
                 x0, y0, x1, y1 = V["roi"]
                 if V["occ"] is not None:   # moving occluders (not scored): depth only, cheap fragments
-                    self._draw(gpu_shaders.get("occ" + self._variant), V["occ"], data, V["vp_gpu"],
-                               (x1 - x0, y1 - y0), (FW, FH), v, K, occluder=True)
-                self._draw(sh, V["batch"], data, V["vp_gpu"], (x1 - x0, y1 - y0), (FW, FH), v, K,
+                    self._draw(gpu_shaders.get("occ" + self._variant), V["occ"], dv, V["vp_gpu"],
+                               (x1 - x0, y1 - y0), (FW, FH), v, kb - ka, occluder=True)
+                self._draw(sh, V["batch"], dv, V["vp_gpu"], (x1 - x0, y1 - y0), (FW, FH), v, kb - ka,
                            {"static_zl": V["zl"], "real": V["real"], "mask_bits": P["mask_bits"],
                             "bg": V["bg"], "bgparams": self._bg_params + (self.anchor_weight,),
                             **({"atlas2": self._anchor_atlas} if self.anchor is not None else {})})
             gpu.state.depth_test_set("NONE")
-        if self.edge_weight > 0:   # the edge term needs the pixels: read the pass back whole
-            img = t.read(0, FW, FH)
-            sums = _tile_sums(img, nrows, th, ncols, tw)[:n_tiles]
-            es, ec = self._edge_sums(img, K, nV, tw, th, ncols, shifts)
-            out = sums.reshape(nV, K, 3).transpose(1, 0, 2)
+        ta, tb = a - r0 * ncols, b - r0 * ncols   # the drawn tiles, counted from row r0
+        if self.edge_weight > 0:   # the edge term needs the pixels: read the drawn rows back whole
+            img = t.read(0, FW, yb - ya, y=ya)
+            out[a:b] = _tile_sums(img[r0 * th - ya:r1 * th - ya], r1 - r0, th, ncols, tw)[ta:tb]
+            es, ec = self._edge_sums(img, K, nV, tw, th, ncols, shifts, y0=ya)   # 0 for undrawn tiles
+            out = out.reshape(nV, K, 3).transpose(1, 0, 2)
             return np.concatenate([out, es[..., None], ec[..., None]], axis=2)
-        if FW * FH <= DIRECT_READ_PX:
+        if FW * FH <= DIRECT_READ_PX:   # (decided on the whole pass: a tile's sums never depend on the share)
             # small pass (a few hypotheses): reading the tiles back costs less than the reduction
             # shader's extra flush; sum them on the CPU
-            sums = _tile_sums(t.read(0, FW, FH), nrows, th, ncols, tw)
+            out[a:b] = _tile_sums(t.read(0, FW, (r1 - r0) * th, y=r0 * th), r1 - r0, th, ncols, tw)[ta:tb]
         else:
-            sums = self._reduced_tile_sums(t, tw, th, ncols, nrows)
-        sums = sums[:n_tiles]
-        return sums.reshape(nV, K, 3).transpose(1, 0, 2)
+            out[a:b] = self._reduced_tile_sums(t, tw, th, ncols, r0, r1)[ta:tb]
+        return out.reshape(nV, K, 3).transpose(1, 0, 2)
 
-    def _reduced_tile_sums(self, t, tw, th, ncols, nrows):
-        """Tile sums of pass target ``t`` through the GPU reduction (blocks of BLOCK x BLOCK summed by a
-        shader, a few hundred bytes read back): (nrows * ncols, 3) float64 (``_tile_sums``)."""
+    def _reduced_tile_sums(self, t, tw, th, ncols, r0, r1):
+        """Tile sums of tile rows ``r0`` to ``r1`` (excluded) of pass target ``t`` through the GPU
+        reduction (blocks of BLOCK x BLOCK summed by a shader, a few hundred bytes read back):
+        ((r1 - r0) * ncols, 3) float64 (``_tile_sums``), from tile ``r0 * ncols`` on."""
         import gpu
 
         rtw, rth = tw // BLOCK, th // BLOCK
-        RW, RH = ncols * rtw, nrows * rth
-        r = self._pass_target("reduce", RW, RH)
+        RW = ncols * rtw
+        r = self._pass_target("reduce", RW, r1 * rth)
         rs = gpu_shaders.get("reduce")
         with r.fb.bind():
-            gpu.state.viewport_set(0, 0, RW, RH)
+            gpu.state.viewport_set(0, r0 * rth, RW, (r1 - r0) * rth)
             rs.uniform_sampler("src", t.color[0])
             rs.uniform_int("tile", (tw, th))
             rs.uniform_int("rtile", (rtw, rth))
             rs.uniform_int("block", BLOCK)
             self._quad.draw(rs)
-        return _tile_sums(r.read(0, RW, RH), nrows, rth, ncols, rtw)
+        return _tile_sums(r.read(0, RW, (r1 - r0) * rth, y=r0 * rth), r1 - r0, rth, ncols, rtw)
 
     # ------------------------------------------------------------------ thesis-faithful baseline
     def evaluate_faithful(self, poses, mask_parts) -> EvalResult:
