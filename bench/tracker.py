@@ -197,7 +197,6 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
     import cv2
 
     from mocap_addon.anneal import AnnealOptions
-    from mocap_addon.blender.gpu_render import GPUPartRenderer
     from mocap_addon.texture import TextureLearner
     from mocap_addon.progress import drive
     from mocap_addon.tracker import TrackOptions, track
@@ -208,8 +207,10 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
 
     penalty = OCCLUSION_PENALTY if args.penalty is None else args.penalty
     rigid = args.skinning == "rigid"
-    renderer = GPUPartRenderer(rig, cams, rigid=rigid, occlusion_penalty=penalty, lod_px=args.lod_px,
-                               occluder_px=args.occluder_px)
+    from mocap_addon.blender.gpu_parallel import make_parallel
+
+    renderer = make_parallel(rig, cams, workers=args.workers, log=log, rigid=rigid, occlusion_penalty=penalty,
+                             lod_px=args.lod_px, occluder_px=args.occluder_px)
     learner = TextureLearner(cams, renderer.faces, rig.vertex_parts(), every=args.texture_every)
     stills = None
     if args.stills != "off":
@@ -245,6 +246,8 @@ def run_method(rig, cams, fx, pose0, method, evals, args, log=print, truth=None)
                       still_textures=stills),
                 (lambda p: log("  " + p.message)) if args.verbose else None)
     wall = time.perf_counter() - t0
+    if hasattr(renderer, "close"):   # a ParallelPartRenderer's workers
+        renderer.close()
     fr = res.frames
     n_ev = np.array([f.n_evals for f in fr])
     sec = np.array([f.seconds for f in fr])
@@ -345,6 +348,8 @@ def main(argv=None):
                     help="diagnostic: learn the textures at the TRUE pose of each frame (drift-free appearance)")
     ap.add_argument("--true-cameras", action="store_true",
                     help="diagnostic: track through the true cameras instead of the calibrated ones")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes sharing each criterion pass (gpu_parallel; 0 = one per CPU core, 1 = this one only)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--seeds", default="", help="comma-separated annealing seeds: each method runs once per seed and "
                     "the mean is printed (the tracker is chaotic; one seed can mislead)")

@@ -103,13 +103,15 @@ def test_parallel_renderer_gives_the_one_process_values(rig):
                 for field in ("E", "error", "visible"):
                     assert np.array_equal(getattr(a, field), getattr(b, field)), (edges, K, field)
         assert pr.passes == 6 and not np.allclose(pr.widths, 0.5) and np.isclose(pr.widths.sum(), 1.0)
+        big = np.concatenate([P] * 5)   # 350 hypotheses: more than shared memory holds, sent on the pipe
+        assert np.array_equal(pr.evaluate(big).E, one.evaluate(big).E) and pr.passes == 7
         pr.min_parallel = 8   # smaller passes drawn here alone
-        assert np.array_equal(pr.evaluate(P[:3]).E, one.evaluate(P[:3]).E) and pr.passes == 6
+        assert np.array_equal(pr.evaluate(P[:3]).E, one.evaluate(P[:3]).E) and pr.passes == 7
         # a new part search reaches the worker too
         lb = rig.role_bones("forearm_l")
         one.begin_part(lb, P[0])
         pr.begin_part(lb, P[0])
-        assert np.array_equal(pr.evaluate(P[:16]).E, one.evaluate(P[:16]).E) and pr.passes == 7
+        assert np.array_equal(pr.evaluate(P[:16]).E, one.evaluate(P[:16]).E) and pr.passes == 8
         pr.close()
         assert pr.n_processes == 1
         assert np.array_equal(pr.evaluate(P[:16]).E, one.evaluate(P[:16]).E)
