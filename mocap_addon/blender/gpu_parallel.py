@@ -274,6 +274,8 @@ class ParallelPartRenderer:
         """Each process's fraction of a shared pass's tiles (this one's first), following their times."""
         self.passes = 0
         """Shared passes so far."""
+        self.failure = ""
+        """Why the workers were dropped, when one failed (this process then draws every tile)."""
         self._workers = []
         self._finalizer = weakref.finalize(self, _stop, self._workers)
         ctx = multiprocessing.get_context("spawn")
@@ -342,14 +344,22 @@ class ParallelPartRenderer:
 
     def _forward(self, name, args, kwargs):
         getattr(self.local, name)(*args, **kwargs)
-        for w in self._workers:
-            self._send(w, (name, args, kwargs))
+        self._broadcast((name, args, kwargs))
+
+    def _broadcast(self, msg):
+        """Send a call to every worker; one that can't take it (it ended) drops the workers (this process
+        then draws every tile; :attr:`failure` says why)."""
+        try:
+            for w in self._workers:
+                self._send(w, msg)
+        except MocapError as e:
+            self.close()
+            self.failure = str(e)
 
     def learn_textures(self, images, pose, frame=0, root_offset=None, tol=0.01):
         """``GPUPartRenderer.learn_textures`` here, the learned set installed in every process."""
         ts = self.local.learn_textures(images, pose, frame=frame, root_offset=root_offset, tol=tol)
-        for w in self._workers:
-            self._send(w, ("set_textures", (ts,), {}))
+        self._broadcast(("set_textures", (ts,), {}))
         return ts
 
     def _failed(self, w, what):
@@ -363,15 +373,32 @@ class ParallelPartRenderer:
 
     def view_sums(self, poses) -> np.ndarray:
         """(K, nV, C) per-view sums (see ``GPUPartRenderer.view_sums``): the processes' shares drawn at
-        the same time and added up, or all here when ``K`` < :attr:`min_parallel`."""
-        import time
-
+        the same time and added up, or all here when ``K`` < :attr:`min_parallel` (or once a worker has
+        failed: :attr:`failure` says why)."""
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim == 3:
             poses = poses[None]
         K = len(poses)
         if K < self.min_parallel or not self._workers:
             return self.local.view_sums(poses)
+        if self.local._part is None:
+            raise MocapError("begin_part() must be called before evaluate()")
+        try:
+            out, times = self._shared_sums(poses)
+        except MocapError as e:   # a worker failed: drop the workers, draw here alone from now on
+            self.close()
+            self.failure = str(e)
+            return self.local.view_sums(poses)
+        except BaseException:   # interrupted: an answer may be in flight, so the workers can't be paired again
+            self.close()
+            raise
+        self._balance(times)
+        return out
+
+    def _shared_sums(self, poses):
+        import time
+
+        K = len(poses)
         shares = self.shares()
         shared = K <= MAX_SHARED_HYPOTHESES
         for w in self._workers:
@@ -403,8 +430,7 @@ class ParallelPartRenderer:
                 if kind != "ok":
                     raise self._failed(w, f"failed: {val}")
                 out += val
-        self._balance(times)
-        return out
+        return out, times
 
     def _balance(self, times):
         """Move the shares towards equal times: each process's new width in proportion to its measured

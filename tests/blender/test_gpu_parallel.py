@@ -119,6 +119,33 @@ def test_parallel_renderer_gives_the_one_process_values(rig):
         pr.close()
 
 
+def test_a_worker_that_dies_mid_search_leaves_this_process_drawing_alone(rig):
+    """A worker killed during a part search: the next shared pass still returns the one-process values
+    (drawn here), the renderer says why in ``failure``, and later calls go on in one process."""
+    from mocap_addon.blender.gpu_parallel import ParallelPartRenderer
+    from mocap_addon.blender.gpu_render import GPUPartRenderer
+
+    cams = _cams()
+    one = GPUPartRenderer(rig, cams, rigid=False)
+    pr = ParallelPartRenderer(rig, cams, workers=2, rigid=False)
+    try:
+        ts, frame, pose, P = _scene(rig, one)
+        pr.set_textures(ts)
+        pr.set_frame(frame)
+        pr.begin_part(rig.role_bones("upper_arm_l"), pose)
+        assert np.array_equal(pr.evaluate(P[:8]).E, one.evaluate(P[:8]).E) and pr.passes == 1
+        proc = pr._workers[0].proc
+        proc.kill()
+        proc.join(timeout=10)
+        assert np.array_equal(pr.evaluate(P[:8]).E, one.evaluate(P[:8]).E)
+        assert pr.n_processes == 1 and "renderer worker 1 ended" in pr.failure
+        pr.set_frame(frame)   # forwarded calls go on, here only
+        pr.begin_part(rig.role_bones("upper_arm_l"), pose)
+        assert np.array_equal(pr.evaluate(P[:8]).E, one.evaluate(P[:8]).E)
+    finally:
+        pr.close()
+
+
 def test_a_worker_that_cannot_start_leaves_one_process_with_a_message(rig, monkeypatch):
     """When the worker process cannot start (here: its Python cannot import the add-on), make_parallel
     says why and returns a one-process renderer; one process asked for is a plain renderer."""
