@@ -371,31 +371,43 @@ def main(argv=None):
     print(f"\nUnknown focal lengths, camera rings around the subject (4-6 views 720x576, 50-70 deg FOV, landmarks "
           f"where visible, sigma = 1.5 px, {len(ring_seeds)} seed(s) each; camrigs.ring + calib_truth): "
           f"a calibration counts as failed with a mean camera rotation error > 5 deg or a focal length off > 50 %")
-    tot = {"one": [0, 0], "starts": [0, 0]}
-    for n, fov, start, preset in rings:
-        cells = []
-        for s in ring_seeds:
-            rcams = ring(n=n, fov_deg=fov, size=(720, 576), subject_height=1.8, start_deg=start, seed=s)
-            TR = make_truth(1.5, seed=s, preset=preset, cameras={c.name: c for c in rcams})
-            hr = float(TR.verts[:, 2].max() - TR.verts[:, 2].min())
-            out = []
-            for key, fs in (("one", None), ("starts", FOCAL_STARTS_DEG)):
-                try:
-                    r = calibrate(views_of(TR, TR.observations, focal=False), model_pts, subject_height_m=hr,
-                                  model_height_m=g.height(), bundle=True, focal_starts_deg=fs)
-                    m = metrics(r.cameras, r.points, TR)
-                    fe = max(abs(r.cameras[k].focal / TR.cameras[k].focal - 1) for k in TR.cameras) * 100
-                    fail = m["rot"] > 5 or fe > 50
-                    out.append(f"{m['rot']:.1f} deg/{fe:.0f} %{'!' if fail else ''}")
-                except MocapError as e:
-                    fail = True
-                    out.append(f"error ({str(e)[:30]})!")
-                tot[key][0] += int(fail)
-                tot[key][1] += 1
-            cells.append(" -> ".join(out))
-        print(f"  {n} views, {fov:.0f} deg, first at {start:.0f} deg, {preset}: " + "; ".join(cells))
-    print(f"  mean rotation error / worst focal error, fitted start only -> with the focal starts {FOCAL_STARTS_DEG} "
-          f"deg: failed {tot['one'][0]}/{tot['one'][1]} -> {tot['starts'][0]}/{tot['starts'][1]}")
+    variants = (("one", None, False), ("starts", FOCAL_STARTS_DEG, False), ("tie", FOCAL_STARTS_DEG, True))
+    for lenses in ("one lens", "mixed lenses"):
+        if lenses == "mixed lenses":
+            print("  the same rings with every other camera's focal length 0.75 x (a different lens; the tie "
+                  "assumes one lens, so this is its adverse case):")
+        tot = {k: [0, 0, []] for k, _, _ in variants}
+        for n, fov, start, preset in rings:
+            cells = []
+            for s in ring_seeds:
+                rcams = ring(n=n, fov_deg=fov, size=(720, 576), subject_height=1.8, start_deg=start, seed=s)
+                if lenses == "mixed lenses":
+                    rcams = [Camera(make_K(c.K[0, 0] * (0.75 if i % 2 else 1.0), c.size), c.R, c.t, c.size,
+                                    name=c.name) for i, c in enumerate(rcams)]
+                TR = make_truth(1.5, seed=s, preset=preset, cameras={c.name: c for c in rcams})
+                hr = float(TR.verts[:, 2].max() - TR.verts[:, 2].min())
+                out = []
+                for key, fs, tie in variants:
+                    try:
+                        r = calibrate(views_of(TR, TR.observations, focal=False), model_pts, subject_height_m=hr,
+                                      model_height_m=g.height(), bundle=True, focal_starts_deg=fs, tie_focal=tie)
+                        m = metrics(r.cameras, r.points, TR)
+                        fe = max(abs(r.cameras[k].focal / TR.cameras[k].focal - 1) for k in TR.cameras) * 100
+                        fail = m["rot"] > 5 or fe > 50
+                        out.append(f"{m['rot']:.1f} deg/{fe:.0f} %{'!' if fail else ''}")
+                        tot[key][2].append(fe)
+                    except MocapError as e:
+                        fail = True
+                        out.append(f"error ({str(e)[:30]})!")
+                    tot[key][0] += int(fail)
+                    tot[key][1] += 1
+                cells.append(" -> ".join(out))
+            print(f"  {n} views, {fov:.0f} deg, first at {start:.0f} deg, {preset}: " + "; ".join(cells))
+        print(f"  {lenses}: mean rotation error / worst focal error, fitted start only -> with the focal starts "
+              f"{FOCAL_STARTS_DEG} deg -> and the tie of poorly determined focal lengths (TIE_FOCAL): failed "
+              + " -> ".join(f"{tot[k][0]}/{tot[k][1]}" for k, _, _ in variants) + "; worst focal error median "
+              + " -> ".join(f"{np.median(tot[k][2]):.1f}" for k, _, _ in variants) + " %, mean "
+              + " -> ".join(f"{np.mean(tot[k][2]):.1f}" for k, _, _ in variants) + " % (calibrations that converged)")
 
     # ------------------------------------------------------------------ RBF / stance
     G = g.landmark_positions()

@@ -221,6 +221,47 @@ FOCAL_STARTS_TRUST_PX = 2.0
 focal length poorly determined (``focal_estimated``), or a mean reprojection error above this (px)."""
 
 
+TIE_FOCAL = True
+"""With focal lengths estimated, a view whose focal length stays poorly determined after the starts
+(:data:`FOCAL_STARTS_DEG`) is tied, as a prior of :data:`TIE_SIGMA_LOG`, to the focal length the
+well-determined views of the same image size agree on (their precision-weighted geometric mean; all
+such views' when none is well determined): the clicks leave that focal length to their noise, and the
+cameras of a capture are often of one model. Kept only if the mean reprojection error rises by at
+most :data:`TIE_ACCEPT` (the data would contradict the tie otherwise)."""
+
+TIE_SIGMA_LOG = 0.05
+"""Width of the tie's log-normal prior (relative): that of every focal prior here (``focal_mm``'s too:
+the loop's ``refine_pose`` and ``bundle_adjust``'s default), so zoom differences of a few percent pass."""
+
+TIE_ACCEPT = (1.10, 0.3)
+"""(ratio, px): the tied calibration is kept when its mean reprojection error is at most ratio x the
+untied one's + px. Not tighter: with the few landmarks a side or back view shares, the untied fit
+follows the clicks' noise (a 4-camera ring whose cameras all had one focal length, clicks with 1.5 px
+noise: 0.29 px untied with one focal length 120 % too long, 0.49 px tied)."""
+
+
+def _tie_references(views, res, free):
+    """(V,) px focal length each poorly determined free view of ``res`` is tied to (NaN = not tied), see
+    :data:`TIE_FOCAL`."""
+    V = len(views)
+    ref = np.full(V, np.nan)
+    info = res.focal_estimated
+    for j, v in enumerate(views):
+        e = info.get(v.name)
+        if not free[j] or e is None or not e["poorly_determined"] or v.focal_mm is not None:
+            continue
+        same = [i for i, u in enumerate(views) if i != j and free[i] and tuple(u.size) == tuple(v.size)
+                and u.name in info and np.isfinite(info[u.name]["rel_std"])]
+        good = [i for i in same if not info[views[i].name]["poorly_determined"]]
+        use = good or ([j] + same if same else [])
+        if not use:
+            continue
+        f = np.array([info[views[i].name]["focal_px"] for i in use])
+        w = np.array([1.0 / max(info[views[i].name]["rel_std"], 1e-3) ** 2 for i in use])
+        ref[j] = float(np.exp(np.sum(w * np.log(f)) / w.sum()))
+    return ref
+
+
 def _trusted(res, reliable_px):
     """True when a calibration with estimated focal lengths needs no other start (see
     :data:`FOCAL_STARTS_TRUST_PX`)."""
@@ -231,7 +272,7 @@ def _trusted(res, reliable_px):
 def calibrate(views, model_points, subject_height_m=None, model_height_m=None, bundle=False,
               max_iter=100, tol=1e-4, patience=3, weights="pixel", polish=True, fail_px=50.0,
               bundle_kwargs=None, loop_focal=False, gauge_each_iter=True, on_iter=None, shape_prior_m=0.02,
-              focal_starts_deg=FOCAL_STARTS_DEG, focal_init=None):
+              focal_starts_deg=FOCAL_STARTS_DEG, focal_init=None, tie_focal=TIE_FOCAL, focal_tie_px=None):
     """Calibrate the cameras and reconstruct the landmarks (thesis ch. 4, setups 1-3).
 
     With focal lengths to estimate (setup 3, views without ``focal_px``) the calibration starts from the
@@ -239,7 +280,10 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     runs again from each of ``focal_starts_deg`` (the same field of view for all those views; None or
     () = the fitted start only) and the start with the lowest mean reprojection error after the bundle
     adjustment wins (``on_iter`` sees every run's iterations). ``focal_init`` (V,) px (NaN = fit it) sets
-    one start directly (what each of those runs uses). The other parameters are those of a single run:
+    one start directly (what each of those runs uses). Then, with ``tie_focal``, a focal length still
+    poorly determined is tied to the other views' (:data:`TIE_FOCAL`; ``focal_tie_px`` (V,) px, NaN =
+    none, sets such ties directly, as a prior of :data:`TIE_SIGMA_LOG`). The other parameters are
+    those of a single run:
 
     Parameters
     ----------
@@ -280,7 +324,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         kw = dict(subject_height_m=subject_height_m, model_height_m=model_height_m, bundle=bundle,
                   max_iter=max_iter, tol=tol, patience=patience, weights=weights, polish=polish, fail_px=fail_px,
                   bundle_kwargs=bundle_kwargs, loop_focal=loop_focal, gauge_each_iter=gauge_each_iter,
-                  on_iter=on_iter, shape_prior_m=shape_prior_m, focal_starts_deg=None)
+                  on_iter=on_iter, shape_prior_m=shape_prior_m, focal_starts_deg=None, tie_focal=False)
         t0 = time.perf_counter()
         inits = [None] + [np.array([(v.size[0] / 2) / np.tan(np.radians(fov) / 2) if f else np.nan
                                     for v, f in zip(views, free)]) for fov in starts]
@@ -310,6 +354,31 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
             best.warnings.append(f"focal lengths: the calibration from a {starts[k - 1]:g} deg start reprojected "
                                  f"best ({best.mean_error:.2f} px; the fit to the generic model "
                                  + (f"{runs[0].mean_error:.2f} px)" if runs[0] is not None else "failed)"))
+        if tie_focal:
+            ref = _tie_references(views, best, free)
+            if np.isfinite(ref).any():
+                init = np.array([float(best.cameras[v.name].K[0, 0]) if f else np.nan for v, f in zip(views, free)])
+                init = np.where(np.isfinite(ref), ref, init)
+                with warnings.catch_warnings(record=True) as caught_tied:
+                    warnings.simplefilter("always")
+                    try:
+                        tied = calibrate(views, model_points, focal_init=init, focal_tie_px=ref, **kw)
+                    except MocapError:
+                        tied = None
+                names = ", ".join(v.name for v, r in zip(views, ref) if np.isfinite(r))
+                ratio, px = TIE_ACCEPT
+                if tied is not None and tied.mean_error <= ratio * best.mean_error + px:
+                    tied.focal_starts, tied.timings["focal_starts"] = best.focal_starts, best.timings["focal_starts"]
+                    tied.warnings = [w_ for w_ in best.warnings if w_.startswith("focal lengths: the calibration from")
+                                     ] + tied.warnings
+                    best = tied
+                    caught = caught_tied
+                else:
+                    best.warnings.append(
+                        f"focal lengths: tying the poorly determined focal length of {names} to the other views' "
+                        + (f"failed to converge" if tied is None else
+                           f"raised the mean reprojection error from {best.mean_error:.2f} to {tied.mean_error:.2f} "
+                           f"px") + "; kept untied")
         # re-issue the chosen run's warnings only (the others' concern solutions that were not kept)
         issued = set()
         for w_ in caught:
@@ -373,6 +442,9 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     for j, v in enumerate(views):
         if v.focal_mm is not None and v.sensor_width_mm:
             prior[j] = float(v.focal_mm) / float(v.sensor_width_mm) * v.size[0]
+    tie = np.full(V, np.nan) if focal_tie_px is None else np.asarray(focal_tie_px, float)
+    tie = np.where(free_focal & np.isnan(prior), tie, np.nan)
+    prior = np.where(np.isfinite(tie), tie, prior)   # a tie is a focal prior like focal_mm's
 
     focal_info = {}
     t0 = time.perf_counter()
@@ -568,8 +640,18 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         rel = float(inf["focal_rel_std"][0])
         poor = bool(not np.isfinite(rel) or rel > 0.05)
         focal_info[v.name] = {"focal_px": float(K[j, 0, 0]), "rel_std": rel, "poorly_determined": poor,
-                              "prior_px": None if not np.isfinite(prior[j]) else float(prior[j])}
-        if poor:
+                              "prior_px": None if not np.isfinite(prior[j]) else float(prior[j]),
+                              "tied_to_px": None if not np.isfinite(tie[j]) else float(tie[j])}
+        if np.isfinite(tie[j]):
+            fov = float(np.degrees(2 * np.arctan(v.size[0] / 2 / K[j, 0, 0])))
+            msg = (f"view {v.name}: its focal length, poorly determined by the clicks alone ({int(mask[j].sum())} "
+                   f"landmarks shared with other views), was tied to the other views' ({tie[j]:.0f} px, a "
+                   f"{100 * TIE_SIGMA_LOG:.0f} % prior): {K[j, 0, 0]:.0f} px, {fov:.0f} deg wide (relative "
+                   f"uncertainty now {rel:.0%}); give it (focal_px, or focal_mm with sensor_width_mm) if its camera "
+                   f"or zoom differs")
+            warn.append(msg)
+            warnings.warn(msg, MocapWarning, stacklevel=2)
+        elif poor:
             fov = float(np.degrees(2 * np.arctan(v.size[0] / 2 / K[j, 0, 0])))
             msg = (f"view {v.name}: the focal length is poorly determined ({K[j, 0, 0]:.0f} px, {fov:.0f} deg "
                    f"wide, relative uncertainty {rel:.0%}); give it (focal_px, or focal_mm with sensor_width_mm) "

@@ -165,7 +165,7 @@ def test_focal_starts_rescue_a_wide_camera_ring():
     for key, starts in (("fitted", None), ("starts", FOCAL_STARTS_DEG)):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MocapWarning)
-            r = calibrate(_views(T, focal=False), _model(T), focal_starts_deg=starts, **kw)
+            r = calibrate(_views(T, focal=False), _model(T), focal_starts_deg=starts, tie_focal=False, **kw)
         fe = max(abs(r.cameras[k].focal / T.cameras[k].focal - 1) for k in T.cameras)
         out[key] = (fe, _metrics(r.cameras, r.points, T)[1], r)
     assert out["fitted"][0] > 5.0                       # the slide (a 2313 % focal error when written)
@@ -175,6 +175,37 @@ def test_focal_starts_rescue_a_wide_camera_ring():
     best = min(x["mean_error_px"] for x in r.focal_starts if x["mean_error_px"] is not None)
     assert r.mean_error == pytest.approx(best)
     assert any("reprojected best" in w for w in r.warnings)
+
+
+def test_a_poorly_determined_focal_length_is_tied_to_the_other_views():
+    """Five 55 deg cameras around the subject, no focal length given: after the focal starts the back
+    camera (cam4) is left 100 % too long (poorly determined: it shares few landmarks). Tied to the
+    focal length the well-determined views agree on (TIE_FOCAL), every focal length is within 20 % and
+    the cameras turn less; the report says which view was tied and to what, and a warning names it."""
+    from mocap_addon.camrigs import ring
+
+    cams = ring(n=5, fov_deg=55.0, size=(720, 576), subject_height=1.8, start_deg=0.0, seed=0)
+    T = make_truth(1.5, seed=0, preset="big_man", cameras={c.name: c for c in cams})
+    h = float(T.verts[:, 2].max() - T.verts[:, 2].min())
+    kw = dict(subject_height_m=h, model_height_m=T.generic.height(), bundle=True)
+    out = {}
+    for tie in (False, True):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MocapWarning)
+            r = calibrate(_views(T, focal=False), _model(T), tie_focal=tie, **kw)
+        fe = {k: abs(r.cameras[k].focal / T.cameras[k].focal - 1) for k in T.cameras}
+        out[tie] = (fe, _metrics(r.cameras, r.points, T)[1], r, [str(w.message) for w in caught])
+    fe0, rot0, r0, _ = out[False]
+    fe1, rot1, r1, said = out[True]
+    assert fe0["cam4"] > 0.5 and r0.focal_estimated["cam4"]["poorly_determined"]
+    assert max(fe1.values()) < 0.2 and rot1 < rot0
+    tied = {k: v["tied_to_px"] for k, v in r1.focal_estimated.items() if v["tied_to_px"] is not None}
+    assert list(tied) == ["cam4"]
+    good = [k for k in T.cameras if k != "cam4"]   # the reference: the other views' focal lengths (untied run)
+    f_good = [r0.focal_estimated[k]["focal_px"] for k in good]
+    assert min(f_good) <= tied["cam4"] <= max(f_good)
+    assert any(m.startswith("view cam4: its focal length, poorly determined") and "was tied" in m for m in said)
+    assert r1.mean_error <= 1.1 * r0.mean_error + 0.3
 
 
 def test_long_lens_unknown_focal_warns(truth2):
