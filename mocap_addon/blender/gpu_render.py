@@ -52,8 +52,8 @@ PAD = 2
 EDGE_SIGMA_PX = 0.8
 """Gaussian smoothing (pixels) of the grey frame before its gradient is taken for the edge term."""
 EDGE_MARGIN_PX = 8
-"""Rows of margin read around the drawn views' tile rows for the edge term (``_edge_sums``: its outline
-smoothing and erosion reach 6 px), so their rows see what a pass over every view sees."""
+"""Rows of margin read (and cleared) around the drawn tiles' rows for the edge term (``_edge_sums``: its
+outline smoothing and erosion reach 6 px), so those rows see what a pass drawing every tile sees."""
 DIRECT_READ_PX = 256 * 256
 """Passes up to this many framebuffer pixels are read back whole and summed on the CPU (no GPU
 reduction pass): on llvmpipe one pass's extra flush costs more than reading ~1 MB back."""
