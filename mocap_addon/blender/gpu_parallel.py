@@ -11,15 +11,17 @@ frame, the textures, the part search's start, ...) goes to all of them. A pass o
 shared: each process draws a contiguous share of the pass's tiles (``GPUPartRenderer.view_sums``'s
 ``share``) and :meth:`ParallelPartRenderer.evaluate` adds up the shares (each is 0 outside its tiles).
 The shares follow the processes' measured times, so a view that costs more (a part seen end-on, more
-occluders) does not leave a process idle. Smaller passes, whose drawing costs less than a round trip
-to a worker, are drawn here alone.
+occluders) does not leave a process idle. Smaller passes are drawn here alone (in the tracker,
+sharing single hypotheses too did not pay: bench/RENDERER.md).
 
 Every process lays out a pass over all its tiles whichever it draws, so each tile's pixels are those
 of one renderer drawing them all, and so are its sums: bit for bit without the edge term; with it,
 also unless a tile's outline smoothing reaches, within a few pixels, a neighbouring tile that another
 process draws (tests/blender/test_gpu_parallel.py compares them).
 
-On the 2-core CPU with llvmpipe this nearly halves a batched pass (``bench/renderer.py``, README).
+On the 2-core CPU with llvmpipe this nearly halves a batched pass (``bench/renderer.py``, README). The
+tracker does not use it by default (``bench/tracker.py --workers``): its passes are mostly one
+hypothesis, and with a worker mirroring its part searches on the same two cores it ran slower.
 
 Workers need a Python that can ``import bpy`` (the PyPI ``bpy`` module); inside Blender's own binary
 :func:`make_parallel` falls back to one process with a message.
