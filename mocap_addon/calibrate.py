@@ -221,17 +221,18 @@ FOCAL_STARTS_TRUST_PX = 2.0
 focal length poorly determined (``focal_estimated``), or a mean reprojection error above this (px)."""
 
 
+FOCAL_PRIOR_SIGMA_LOG = 0.05
+"""Width (relative) of every focal-length prior: ``focal_mm``'s and a tie's (:data:`TIE_FOCAL`), in the
+loop's pose refinement and in the bundle adjustment (unless ``bundle_kwargs`` sets
+``prior_sigma_log``); a zoom difference of a few percent passes."""
+
 TIE_FOCAL = True
 """With focal lengths estimated, a view whose focal length stays poorly determined after the starts
-(:data:`FOCAL_STARTS_DEG`) is tied, as a prior of :data:`TIE_SIGMA_LOG`, to the focal length the
+(:data:`FOCAL_STARTS_DEG`) is tied, as a prior of :data:`FOCAL_PRIOR_SIGMA_LOG`, to the focal length the
 well-determined views of the same image size agree on (their precision-weighted geometric mean; all
 such views' when none is well determined): the clicks leave that focal length to their noise, and the
 cameras of a capture are often of one model. Kept only if the mean reprojection error rises by at
 most :data:`TIE_ACCEPT` (the data would contradict the tie otherwise)."""
-
-TIE_SIGMA_LOG = 0.05
-"""Width of the tie's log-normal prior (relative): that of every focal prior here (``focal_mm``'s too:
-the loop's ``refine_pose`` and ``bundle_adjust``'s default), so zoom differences of a few percent pass."""
 
 TIE_ACCEPT = (1.10, 0.3)
 """(ratio, px): the tied calibration is kept when its mean reprojection error is at most ratio x the
@@ -282,7 +283,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
     adjustment wins (``on_iter`` sees every run's iterations). ``focal_init`` (V,) px (NaN = fit it) sets
     one start directly (what each of those runs uses). Then, with ``tie_focal``, a focal length still
     poorly determined is tied to the other views' (:data:`TIE_FOCAL`; ``focal_tie_px`` (V,) px, NaN =
-    none, sets such ties directly, as a prior of :data:`TIE_SIGMA_LOG`). The other parameters are
+    none, sets such ties directly, as a prior of :data:`FOCAL_PRIOR_SIGMA_LOG`). The other parameters are
     those of a single run:
 
     Parameters
@@ -508,7 +509,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
                                 R0=R, t0=t)
         if polish or loop_free.any():
             Rn, tn, K, _ = refine_pose(obj, pix, mask, K, Rn, tn, free_focal=loop_free, n_iter=2,
-                                       prior_f=prior, prior_sigma_log=0.05, f_bounds=fb)
+                                       prior_f=prior, prior_sigma_log=FOCAL_PRIOR_SIGMA_LOG, f_bounds=fb)
         Pn = _triangulate(Rn, tn, K, pix, mask, weights, ref=P.mean(0))
         bad = ~np.all(np.isfinite(Pn), 1)
         if bad.any():
@@ -561,6 +562,7 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
                      "points": P.copy()}
         t0 = time.perf_counter()
         kw = dict(bundle_kwargs or {})
+        kw.setdefault("prior_sigma_log", FOCAL_PRIOR_SIGMA_LOG)
         weak = [v.name for j, v in enumerate(views) if mask[j].sum() < SHAPE_PRIOR_MIN_LANDMARKS]
         extra = []
         if shape_prior_m and setup == 3 and "shape_prior" not in kw and weak:
@@ -642,17 +644,16 @@ def calibrate(views, model_points, subject_height_m=None, model_height_m=None, b
         focal_info[v.name] = {"focal_px": float(K[j, 0, 0]), "rel_std": rel, "poorly_determined": poor,
                               "prior_px": None if not np.isfinite(prior[j]) else float(prior[j]),
                               "tied_to_px": None if not np.isfinite(tie[j]) else float(tie[j])}
+        fov = float(np.degrees(2 * np.arctan(v.size[0] / 2 / K[j, 0, 0])))
         if np.isfinite(tie[j]):
-            fov = float(np.degrees(2 * np.arctan(v.size[0] / 2 / K[j, 0, 0])))
             msg = (f"view {v.name}: its focal length, poorly determined by the clicks alone ({int(mask[j].sum())} "
                    f"landmarks shared with other views), was tied to the other views' ({tie[j]:.0f} px, a "
-                   f"{100 * TIE_SIGMA_LOG:.0f} % prior): {K[j, 0, 0]:.0f} px, {fov:.0f} deg wide (relative "
+                   f"{100 * FOCAL_PRIOR_SIGMA_LOG:.0f} % prior): {K[j, 0, 0]:.0f} px, {fov:.0f} deg wide (relative "
                    f"uncertainty now {rel:.0%}); give it (focal_px, or focal_mm with sensor_width_mm) if its camera "
                    f"or zoom differs")
             warn.append(msg)
             warnings.warn(msg, MocapWarning, stacklevel=2)
         elif poor:
-            fov = float(np.degrees(2 * np.arctan(v.size[0] / 2 / K[j, 0, 0])))
             msg = (f"view {v.name}: the focal length is poorly determined ({K[j, 0, 0]:.0f} px, {fov:.0f} deg "
                    f"wide, relative uncertainty {rel:.0%}); give it (focal_px, or focal_mm with sensor_width_mm) "
                    f"if you know it: a long lens, or few landmarks shared with other views ({int(mask[j].sum())} "
