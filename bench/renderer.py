@@ -198,16 +198,17 @@ def main(argv=None):
     print(f"cost model (passes of {', '.join(map(str, ks))} hypotheses: "
           f"{', '.join(f'{1000 * t:.2f}' for t in per_pass)} ms): {1000 * fixed:.2f} ms fixed per pass + "
           f"{1000 * slope:.3f} ms per hypothesis")
-    if par is not None:
+    ok = par is not None and not par["error"] and par["same"]   # the parallel rows count only with equal sums
+    if par is not None and par["error"]:
+        print(f"parallel rows skipped: {par['error']}")
+    elif par is not None:
         print(f"{par['n']} processes (gpu_parallel, each pass's tiles shared, final shares "
               f"{', '.join(f'{w:.2f}' for w in par['widths'])}): the per-view sums of {par['checked']} hypotheses "
               f"{'identical to' if par['same'] else 'DIFFERENT from'} one process's")
-        if par["error"]:
-            print(f"parallel rows skipped: {par['error']}")
-    best_b = max(batched[0], par["batched"][0] if par and not par["error"] else 0.0)
-    best_s = max(single[0], par["single"][0] if par and not par["error"] else 0.0)
+    best_b = max(batched[0], par["batched"][0] if ok else 0.0)
+    best_s = max(single[0], par["single"][0] if ok else 0.0)
     print(f"goals on 2-core llvmpipe: batched >= 2000/s ({'met' if best_b >= 2000 else 'NOT met'}: one process "
-          f"{batched[0]:.1f}" + (f", {par['n']} processes {par['batched'][0]:.1f}" if par and not par["error"] else "")
+          f"{batched[0]:.1f}" + (f", {par['n']} processes {par['batched'][0]:.1f}" if ok else "")
           + f"), single >= 600/s ({'met' if best_s >= 600 else 'NOT met'})")
     print(f"fast vs faithful on 16 hypotheses: max |error diff| {agree:.3f} (0..255 units), max relative "
           f"difference of visible pixel counts {100 * px:.1f} % (coarse moving occluders, tile-position "
